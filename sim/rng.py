@@ -4,9 +4,9 @@ A draw is a pure function of ``(seed, entity, step, stream, index)``: there is n
 state, so a robot's draws do not depend on which other robots or worlds share its batch, on
 the process layout, or on the order in which messages arrive (DESIGN §4).
 
-The mixer is SplitMix64's finaliser applied to a combination of the counters; it passes
-BigCrush when used as a counter-based generator and costs a handful of vectorised integer
-operations per draw.
+The mixer is SplitMix64's finaliser chained over the counters. The scalar functions are
+compiled with numba for use inside kernels; :func:`uniform` and :func:`normal` are the same
+functions as broadcasting ufuncs for numpy callers, so both give bit-identical draws.
 """
 
 from __future__ import annotations
@@ -14,11 +14,13 @@ from __future__ import annotations
 import enum
 import zlib
 
+import numba as nb
 import numpy as np
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 _M1 = np.uint64(0xBF58476D1CE4E5B9)
 _M2 = np.uint64(0x94D049BB133111EB)
+_S30, _S27, _S31, _S11 = np.uint64(30), np.uint64(27), np.uint64(31), np.uint64(11)
 _TO_UNIT = 1.0 / float(1 << 53)
 
 
@@ -37,34 +39,63 @@ class Stream(enum.IntEnum):
     MAP = 10
 
 
-def _mix(z: np.ndarray) -> np.ndarray:
-    z = (z ^ (z >> np.uint64(30))) * _M1
-    z = (z ^ (z >> np.uint64(27))) * _M2
-    return z ^ (z >> np.uint64(31))
+@nb.njit(inline="always", cache=True)
+def _mix(z):
+    z = (z ^ (z >> _S30)) * _M1
+    z = (z ^ (z >> _S27)) * _M2
+    return z ^ (z >> _S31)
 
 
-def bits(seed: int, entity, step, stream: int, index=0) -> np.ndarray:
-    """64 random bits per element; all counter arguments broadcast against each other."""
-    with np.errstate(over="ignore"):
-        z = np.uint64(seed & 0xFFFFFFFFFFFFFFFF) * _GOLDEN
-        z = _mix(z + np.asarray(entity, dtype=np.uint64) * _GOLDEN)
-        z = _mix(z + np.asarray(step, dtype=np.uint64) * _GOLDEN)
-        z = _mix(z + np.uint64(stream) * _GOLDEN)
-        z = _mix(z + np.asarray(index, dtype=np.uint64) * _GOLDEN)
-    return z
+@nb.njit(cache=True)
+def bits_at(seed, entity, step, stream, index):
+    """64 random bits for one counter tuple (all uint64)."""
+    z = _mix(seed * _GOLDEN + _GOLDEN)
+    z = _mix(z + entity * _GOLDEN)
+    z = _mix(z + step * _GOLDEN)
+    z = _mix(z + stream * _GOLDEN)
+    return _mix(z + index * _GOLDEN)
 
 
-def uniform(seed: int, entity, step, stream: int, index=0) -> np.ndarray:
-    """Uniform floats in [0, 1), one per broadcast element of the counters."""
-    return (bits(seed, entity, step, stream, index) >> np.uint64(11)).astype(np.float64) * _TO_UNIT
+@nb.njit(cache=True)
+def uniform_at(seed, entity, step, stream, index):
+    """A uniform float in [0, 1) for one counter tuple."""
+    return np.float64(bits_at(seed, entity, step, stream, index) >> _S11) * _TO_UNIT
 
 
-def normal(seed: int, entity, step, stream: int, index=0) -> np.ndarray:
-    """Standard normal floats (Box-Muller on two counter-based uniforms)."""
-    index = np.asarray(index, dtype=np.uint64) * np.uint64(2)
-    u1 = uniform(seed, entity, step, stream, index)
-    u2 = uniform(seed, entity, step, stream, index + np.uint64(1))
+@nb.njit(cache=True)
+def normal_at(seed, entity, step, stream, index):
+    """A standard normal float for one counter tuple (Box-Muller)."""
+    two = np.uint64(2)
+    u1 = uniform_at(seed, entity, step, stream, index * two)
+    u2 = uniform_at(seed, entity, step, stream, index * two + np.uint64(1))
     return np.sqrt(-2.0 * np.log1p(-u1)) * np.cos(2.0 * np.pi * u2)
+
+
+_SIG = ["float64(uint64, uint64, uint64, uint64, uint64)"]
+
+
+@nb.vectorize(_SIG, cache=True)
+def _uniform_ufunc(seed, entity, step, stream, index):
+    return uniform_at(seed, entity, step, stream, index)
+
+
+@nb.vectorize(_SIG, cache=True)
+def _normal_ufunc(seed, entity, step, stream, index):
+    return normal_at(seed, entity, step, stream, index)
+
+
+def _u64(x) -> np.ndarray:
+    return np.asarray(x, dtype=np.uint64)
+
+
+def uniform(seed, entity, step, stream: int, index=0) -> np.ndarray:
+    """Uniform floats in [0, 1); all counter arguments broadcast together."""
+    return _uniform_ufunc(_u64(seed), _u64(entity), _u64(step), _u64(stream), _u64(index))
+
+
+def normal(seed, entity, step, stream: int, index=0) -> np.ndarray:
+    """Standard normal floats; all counter arguments broadcast together."""
+    return _normal_ufunc(_u64(seed), _u64(entity), _u64(step), _u64(stream), _u64(index))
 
 
 def key_id(text: str) -> int:

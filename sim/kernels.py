@@ -1,0 +1,277 @@
+"""Compiled inner loops of :mod:`sim.world` (numba, no Python objects).
+
+One call advances every world of a batch by one step. The loops are plain per-robot code so
+that they read like the physics they implement; :mod:`sim.world` owns the arrays and the API.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numba as nb
+import numpy as np
+
+from sim.rng import normal_at
+
+DRIVE, ROTATE, IDLE = 0, 1, 2
+NO_TARGET = -1
+_IR_STREAM = np.uint64(1)
+_UWB_STREAM = np.uint64(2)
+_SLIP_STREAM = np.uint64(3)
+
+
+class Params(NamedTuple):
+    """Scalars the kernels need (metres, radians)."""
+
+    resolution: float
+    fine: float
+    radius: float
+    max_drive: float
+    max_turn: float
+    slip: float
+    drive_samples: int
+    ir_range: float
+    ir_noise: float
+    ir_samples: int
+    uwb_range: float
+    uwb_noise: float
+    uwb_bearing_noise: float
+    uwb_line_of_sight: bool
+
+
+@nb.njit(inline="always", cache=True)
+def wrap(a):
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+@nb.njit(inline="always", cache=True)
+def blocked_at(blocked, fine, x, y):
+    i = int(np.floor(y / fine))
+    j = int(np.floor(x / fine))
+    if i < 0 or j < 0 or i >= blocked.shape[0] or j >= blocked.shape[1]:
+        return True
+    return blocked[i, j]
+
+
+@nb.njit(inline="always", cache=True)
+def occupied_at(occupied, res, x, y):
+    r = int(np.floor(y / res))
+    c = int(np.floor(x / res))
+    if r < 0 or c < 0 or r >= occupied.shape[0] or c >= occupied.shape[1]:
+        return True
+    return occupied[r, c]
+
+
+@nb.njit(cache=True)
+def _path_point(pos, heading, dist, i, k, n):
+    f = dist[i] * (k + 1) / n
+    return pos[i, 0] + f * np.cos(heading[i]), pos[i, 1] + f * np.sin(heading[i])
+
+
+@nb.njit(cache=True)
+def drive_world(pos, heading, dist, blocked, p):
+    """Move robots of one world straight by ``dist``; returns the blocked flags.
+
+    A drive is checked at sample points no further apart than the fine grid, so no wall is
+    skipped at any speed. A drive whose swept samples come closer than 2r to another robot's
+    final place is cancelled, on both sides, until no conflict is left; the outcome does not
+    depend on robot order.
+    """
+    n = pos.shape[0]
+    s = p.drive_samples
+    moving = np.zeros(n, dtype=np.bool_)
+    for i in range(n):
+        if dist[i] == 0.0:
+            continue
+        moving[i] = True
+        for k in range(s):
+            x, y = _path_point(pos, heading, dist, i, k, s)
+            if blocked_at(blocked, p.fine, x, y):
+                moving[i] = False
+                break
+    min_gap2 = 4.0 * p.radius * p.radius
+    changed = True
+    while changed:
+        changed = False
+        final = pos.copy()
+        for i in range(n):
+            if moving[i]:
+                final[i, 0], final[i, 1] = _path_point(pos, heading, dist, i, s - 1, s)
+        cancel = np.zeros(n, dtype=np.bool_)
+        for i in range(n):
+            if not moving[i]:
+                continue
+            for j in range(n):
+                if j == i:
+                    continue
+                for k in range(s):
+                    x, y = _path_point(pos, heading, dist, i, k, s)
+                    dx = x - final[j, 0]
+                    dy = y - final[j, 1]
+                    if dx * dx + dy * dy < min_gap2:
+                        cancel[i] = True
+                        if moving[j]:
+                            cancel[j] = True
+                        break
+                if cancel[i]:
+                    break
+        for i in range(n):
+            if cancel[i]:
+                moving[i] = False
+                changed = True
+        if changed:
+            continue
+        for i in range(n):
+            if moving[i]:
+                pos[i, 0], pos[i, 1] = final[i, 0], final[i, 1]
+    hit = np.zeros(n, dtype=np.bool_)
+    for i in range(n):
+        hit[i] = dist[i] != 0.0 and not moving[i]
+    return hit
+
+
+@nb.njit(cache=True)
+def ir_world(pos, heading, occupied, p, out):
+    """Noise-free forward IR distance from each robot's front; inf when nothing in range."""
+    n = pos.shape[0]
+    r = p.radius
+    for i in range(n):
+        c, s = np.cos(heading[i]), np.sin(heading[i])
+        best = np.inf
+        for k in range(p.ir_samples):
+            t = r + (k + 0.5) * p.fine
+            if occupied_at(occupied, p.resolution, pos[i, 0] + c * t, pos[i, 1] + s * t):
+                best = t - r
+                break
+        for j in range(n):
+            if j == i:
+                continue
+            rx = pos[j, 0] - pos[i, 0]
+            ry = pos[j, 1] - pos[i, 1]
+            along = rx * c + ry * s
+            perp2 = rx * rx + ry * ry - along * along
+            if along > 0.0 and perp2 < r * r:
+                d = max(along - np.sqrt(r * r - perp2) - r, 0.0)
+                if d <= p.ir_range and d < best:
+                    best = d
+        out[i] = best
+
+
+@nb.njit(cache=True)
+def cover_world(pos, heading, alive, ir_true, explorable, explored, p):
+    """Mark cells under each body and along each IR beam (up to its hit) as explored."""
+    rows, cols = explorable.shape
+    res = p.resolution
+    r = p.radius
+    reach = int(np.ceil(r / res)) + 1
+    for i in range(pos.shape[0]):
+        if not alive[i]:
+            continue
+        x, y = pos[i, 0], pos[i, 1]
+        cr, cc = int(np.floor(y / res)), int(np.floor(x / res))
+        for rr in range(cr - reach, cr + reach + 1):
+            for c in range(cc - reach, cc + reach + 1):
+                if rr < 0 or c < 0 or rr >= rows or c >= cols or not explorable[rr, c]:
+                    continue
+                dx = max(c * res - x, x - (c + 1) * res, 0.0)
+                dy = max(rr * res - y, y - (rr + 1) * res, 0.0)
+                if dx * dx + dy * dy < r * r:
+                    explored[rr * cols + c] = True
+        beam = ir_true[i] if np.isfinite(ir_true[i]) else p.ir_range
+        ch, sh = np.cos(heading[i]), np.sin(heading[i])
+        for k in range(p.ir_samples):
+            t = r + (k + 0.5) * p.fine
+            if t - r >= beam:
+                break
+            br = int(np.floor((y + sh * t) / res))
+            bc = int(np.floor((x + ch * t) / res))
+            if 0 <= br < rows and 0 <= bc < cols and explorable[br, bc]:
+                explored[br * cols + bc] = True
+
+
+@nb.njit(cache=True)
+def _line_of_sight(occupied, p, ax, ay, bx, by):
+    n = int(np.ceil(np.hypot(bx - ax, by - ay) / (p.resolution / 2.0))) + 1
+    for k in range(n + 1):
+        f = k / n
+        if occupied_at(occupied, p.resolution, ax + (bx - ax) * f, ay + (by - ay) * f):
+            return False
+    return True
+
+
+@nb.njit(cache=True)
+def observe_world(seed, step, pos, heading, alive, target, ir_true, occupied, p,
+                  ir, uwb_range, uwb_bearing, uwb_rel_heading):
+    """Noisy IR and UWB readings of one world (NaN = no reading)."""
+    n = pos.shape[0]
+    useed = np.uint64(seed)
+    ustep = np.uint64(step)
+    for i in range(n):
+        ui = np.uint64(i)
+        ir[i] = np.nan
+        uwb_range[i] = np.nan
+        uwb_bearing[i] = np.nan
+        uwb_rel_heading[i] = np.nan
+        if not alive[i]:
+            continue
+        if np.isfinite(ir_true[i]):
+            noisy = ir_true[i] + p.ir_noise * normal_at(useed, ui, ustep, _IR_STREAM,
+                                                        np.uint64(0))
+            ir[i] = min(max(noisy, 0.0), p.ir_range)
+        t = target[i]
+        if t < 0 or t >= n or t == i or not alive[t]:
+            continue
+        dx = pos[t, 0] - pos[i, 0]
+        dy = pos[t, 1] - pos[i, 1]
+        dist = np.hypot(dx, dy)
+        if dist > p.uwb_range:
+            continue
+        if p.uwb_line_of_sight and not _line_of_sight(occupied, p, pos[i, 0], pos[i, 1],
+                                                      pos[t, 0], pos[t, 1]):
+            continue
+        n0 = normal_at(useed, ui, ustep, _UWB_STREAM, np.uint64(0))
+        n1 = normal_at(useed, ui, ustep, _UWB_STREAM, np.uint64(1))
+        n2 = normal_at(useed, ui, ustep, _UWB_STREAM, np.uint64(2))
+        uwb_range[i] = max(dist + p.uwb_noise * n0, 0.0)
+        uwb_bearing[i] = wrap(np.arctan2(dy, dx) - heading[i] + p.uwb_bearing_noise * n1)
+        uwb_rel_heading[i] = wrap(heading[t] - heading[i] + p.uwb_bearing_noise * n2)
+
+
+@nb.njit(cache=True)
+def step_worlds(seeds, step, pos, heading, alive, kind, value, target, collisions,
+                explored, blocked, occupied, explorable, p, collided, odom_value,
+                ir, uwb_range, uwb_bearing, uwb_rel_heading):
+    """Advance every world one step in place and write the new observations."""
+    n_worlds, n = alive.shape
+    ir_true = np.empty(n)
+    dist = np.empty(n)
+    for w in range(n_worlds):
+        useed = np.uint64(seeds[w])
+        for i in range(n):
+            k = kind[w, i] if alive[w, i] else IDLE
+            kind[w, i] = k
+            slip = 1.0
+            if p.slip > 0.0:
+                noise = normal_at(useed, np.uint64(i), np.uint64(step), _SLIP_STREAM,
+                                  np.uint64(0))
+                slip = max(1.0 + p.slip * noise, 0.0)
+            v = value[w, i] if np.isfinite(value[w, i]) else 0.0
+            dist[i] = 0.0
+            odom_value[w, i] = 0.0
+            if k == DRIVE:
+                v = min(max(v, -p.max_drive), p.max_drive)
+                dist[i] = v * slip
+                odom_value[w, i] = v
+            elif k == ROTATE:
+                v = min(max(v, -p.max_turn), p.max_turn)
+                heading[w, i] = wrap(heading[w, i] + v * slip)
+                odom_value[w, i] = v
+        hit = drive_world(pos[w], heading[w], dist, blocked, p)
+        for i in range(n):
+            collided[w, i] = hit[i]
+            if hit[i]:
+                collisions[w, i] += 1
+        ir_world(pos[w], heading[w], occupied, p, ir_true)
+        cover_world(pos[w], heading[w], alive[w], ir_true, explorable, explored[w], p)
+        observe_world(seeds[w], step + 1, pos[w], heading[w], alive[w], target[w], ir_true,
+                      occupied, p, ir[w], uwb_range[w], uwb_bearing[w], uwb_rel_heading[w])
