@@ -1,0 +1,269 @@
+"""Individual level: what one robot does with its sensors and the radio messages it has.
+
+A robot has no map and no absolute position. It knows its role (leader, follower or alone)
+from the latest system plan it received, its leader's relative position from UWB, and its
+swarm-mates' leader-frame positions from its swarm agent's broadcast.
+
+- Alone: a random walk (straight legs of random length, random turns, stop at obstacles).
+- Follower: probabilistic density control (:func:`pdc_acceptance`): propose a short move in
+  a random direction and accept it by a Metropolis rule on local density with a cohesion
+  energy around the leader; walk back towards the leader when farther than the cohesion
+  radius.
+- Leader: when idle it reports ``ready``; its swarm agent answers with a heading; the
+  leader turns to it and drives one leg.
+
+Motion is a small plan (a turn, then a drive) executed over steps, because the robot either
+rotates or drives in a step, never both. Followers may drive backwards rather than turn
+around. :func:`robot_step` runs the whole level for any number of robots at once; a robot
+process calls it for itself, the batched runner for all robots of all worlds — the same
+compiled code, hence the same numbers.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numba as nb
+import numpy as np
+
+from sim.kernels import DRIVE, IDLE, NO_TARGET, ROTATE, wrap
+from sim.rng import uniform_at
+
+ALONE, FOLLOWER, LEADER = 0, 1, 2
+"""Robot roles, as in the system plan and in reports."""
+
+_WALK = np.uint64(4)
+_PDC = np.uint64(5)
+
+
+class RobotLimits(NamedTuple):
+    """Motion limits and individual-level parameters, flattened for the kernel."""
+
+    max_drive: float
+    max_turn: float
+    stop_distance: float
+    walk_min: float
+    walk_max: float
+    cohesion_radius: float
+    pdc_step: float
+    pdc_radius: float
+    pdc_cohesion_gain: float
+    leader_leg: float
+    leader_patience: int
+    uwb_patience: int
+    radio_patience: int
+
+
+class RobotState(NamedTuple):
+    """Per-robot memory between steps (arrays of length M, updated in place)."""
+
+    plan_turn: np.ndarray
+    """Rotation still to do (rad)."""
+    plan_drive: np.ndarray
+    """Distance still to drive (m); negative drives backwards."""
+    last_fix: np.ndarray
+    """Last step with a UWB fix on the leader (-1: never)."""
+    ready_since: np.ndarray
+    """Leader: step since which it waits for a heading (-1: busy)."""
+
+    @staticmethod
+    def new(m: int) -> RobotState:
+        """Fresh state for ``m`` robots."""
+        return RobotState(np.zeros(m), np.zeros(m), np.full(m, -1, np.int64),
+                          np.full(m, -1, np.int64))
+
+
+@nb.njit(cache=True)
+def pdc_density(x, y, nbr_xy, lo, hi, radius):
+    """Local density rho at (x, y): 1 + neighbours within ``radius`` (leader at the origin)."""
+    count = 1
+    r2 = radius * radius
+    if x * x + y * y < r2:
+        count += 1
+    for k in range(lo, hi):
+        dx = nbr_xy[k, 0] - x
+        dy = nbr_xy[k, 1] - y
+        if dx * dx + dy * dy < r2:
+            count += 1
+    return count
+
+
+@nb.njit(cache=True)
+def cohesion_energy(x, y, radius, gain):
+    """Cohesion energy U(x) = gain * max(0, |x| - R)^2 around the leader."""
+    excess = max(np.hypot(x, y) - radius, 0.0)
+    return gain * excess * excess
+
+
+@nb.njit(cache=True)
+def pdc_acceptance(qx, qy, px, py, nbr_xy, lo, hi, lim):
+    """Metropolis acceptance of a PDC move from q to p (leader frame).
+
+    A = min(1, rho(q) / rho(p) * exp(U(q) - U(p))): moves towards lower density are always
+    taken, moves into crowds or away from the leader only sometimes, so the swarm spreads
+    evenly around its leader and does not get stuck in local minima.
+    """
+    rho_q = pdc_density(qx, qy, nbr_xy, lo, hi, lim.pdc_radius)
+    rho_p = pdc_density(px, py, nbr_xy, lo, hi, lim.pdc_radius)
+    du = (cohesion_energy(qx, qy, lim.cohesion_radius, lim.pdc_cohesion_gain)
+          - cohesion_energy(px, py, lim.cohesion_radius, lim.pdc_cohesion_gain))
+    return min(1.0, rho_q / rho_p * np.exp(min(du, 50.0)))
+
+
+@nb.njit(cache=True)
+def _plan_move(state, i, vx, vy, allow_reverse):
+    """Plan a turn-then-drive realising the own-frame displacement (vx, vy)."""
+    dist = np.hypot(vx, vy)
+    if dist < 1e-6:
+        return
+    turn = np.arctan2(vy, vx)
+    if allow_reverse and abs(turn) > np.pi / 2:
+        turn = wrap(turn - np.pi)
+        dist = -dist
+    state.plan_turn[i] = turn
+    state.plan_drive[i] = dist
+
+
+@nb.njit(cache=True)
+def _random_leg(seed, rid, t, state, i, lim):
+    u_turn = uniform_at(seed, rid, t, _WALK, np.uint64(0))
+    u_len = uniform_at(seed, rid, t, _WALK, np.uint64(1))
+    state.plan_turn[i] = (2.0 * u_turn - 1.0) * np.pi
+    state.plan_drive[i] = lim.walk_min + (lim.walk_max - lim.walk_min) * u_len
+
+
+@nb.njit(cache=True)
+def _execute(state, i, ir, lim, out_kind, out_value):
+    """One step of the robot's motion plan: rotate first, then drive; stop at obstacles."""
+    if abs(state.plan_turn[i]) > 1e-9:
+        a = min(max(state.plan_turn[i], -lim.max_turn), lim.max_turn)
+        state.plan_turn[i] -= a
+        if abs(state.plan_turn[i]) <= 1e-9:
+            state.plan_turn[i] = 0.0
+        out_kind[i] = ROTATE
+        out_value[i] = a
+        return
+    state.plan_turn[i] = 0.0
+    d = state.plan_drive[i]
+    if d > 0.0 and not np.isnan(ir) and ir < lim.stop_distance:
+        state.plan_drive[i] = 0.0
+        d = 0.0
+    if d == 0.0:
+        out_kind[i] = IDLE
+        out_value[i] = 0.0
+        return
+    step = min(max(d, -lim.max_drive), lim.max_drive)
+    state.plan_drive[i] = d - step
+    if abs(state.plan_drive[i]) < 1e-9:
+        state.plan_drive[i] = 0.0
+    out_kind[i] = DRIVE
+    out_value[i] = step
+
+
+@nb.njit(cache=True)
+def _follower_move(seed, rid, t, i, qx, qy, phi, nbr_xy, lo, hi, state, lim):
+    """Choose a follower's next move: back to the leader, or a PDC proposal."""
+    c, s = np.cos(phi), np.sin(phi)
+    d = np.hypot(qx, qy)
+    if d > lim.cohesion_radius:
+        back = min(d - 0.5 * lim.cohesion_radius, 2.0 * lim.max_drive)
+        dx, dy = -qx / d * back, -qy / d * back
+    else:
+        alpha = 2.0 * np.pi * uniform_at(seed, rid, t, _PDC, np.uint64(0))
+        dx, dy = lim.pdc_step * np.cos(alpha), lim.pdc_step * np.sin(alpha)
+        accept = pdc_acceptance(qx, qy, qx + dx, qy + dy, nbr_xy, lo, hi, lim)
+        if uniform_at(seed, rid, t, _PDC, np.uint64(1)) >= accept:
+            return
+    _plan_move(state, i, c * dx - s * dy, s * dx + c * dy, True)
+
+
+@nb.njit(cache=True)
+def _uwb_fix(i, leader, uwb_target, uwb_range, uwb_bearing, uwb_rel_heading):
+    """Own position (x, y) and relative heading phi in the leader's frame, or NaNs."""
+    if leader < 0 or uwb_target[i] != leader or np.isnan(uwb_range[i]):
+        return np.nan, np.nan, np.nan
+    px = uwb_range[i] * np.cos(uwb_bearing[i])
+    py = uwb_range[i] * np.sin(uwb_bearing[i])
+    phi = uwb_rel_heading[i]
+    c, s = np.cos(phi), np.sin(phi)
+    return -(c * px + s * py), -(-s * px + c * py), phi
+
+
+@nb.njit(cache=True)
+def _cycle(ptr, ids, i, t, exclude):
+    """Round-robin over robot i's contact list (skipping ``exclude``): a UWB target."""
+    lo, hi = ptr[i], ptr[i + 1]
+    n = hi - lo
+    if n == 0:
+        return NO_TARGET
+    for k in range(n):
+        cand = ids[lo + (t + k) % n]
+        if cand != exclude:
+            return cand
+    return NO_TARGET
+
+
+@nb.njit(cache=True)
+def robot_step(t, seeds, rids, ir, collided, uwb_target, uwb_range, uwb_bearing,
+               uwb_rel_heading, alive, role, leader, radio_age, decision_heading,
+               decision_answers, cmd_age, nbr_ptr, nbr_xy, contact_ptr, contact_ids,
+               state, lim, out_kind, out_value, out_target, rep_mode, rep_ready, rep_q,
+               rep_phi, rep_contact):
+    """Decide every robot's command of step t and fill its report (see module docstring).
+
+    Arrays are indexed by robot slot i (length M); ``nbr_*`` and ``contact_*`` are CSR lists
+    per slot (neighbours' leader-frame positions; leaders to range to for contacts).
+    ``radio_age`` / ``cmd_age`` are the steps since the plan / swarm command were stamped.
+    """
+    for i in range(rids.shape[0]):
+        seed, rid = np.uint64(seeds[i]), np.uint64(rids[i])
+        out_kind[i], out_value[i], out_target[i] = IDLE, 0.0, NO_TARGET
+        rep_ready[i] = False
+        rep_q[i, 0], rep_q[i, 1], rep_phi[i] = np.nan, np.nan, np.nan
+        rep_contact[i, 0], rep_contact[i, 1] = NO_TARGET, np.nan
+        rep_mode[i] = ALONE
+        if not alive[i]:
+            continue
+        if collided[i]:
+            state.plan_drive[i] = 0.0
+        mode = role[i] if radio_age[i] <= lim.radio_patience else ALONE
+        qx, qy, phi = _uwb_fix(i, leader[i], uwb_target, uwb_range, uwb_bearing,
+                               uwb_rel_heading)
+        if mode == FOLLOWER:
+            if not np.isnan(qx):
+                state.last_fix[i] = t
+                rep_q[i, 0], rep_q[i, 1], rep_phi[i] = qx, qy, phi
+            elif state.last_fix[i] < 0 or t - state.last_fix[i] > lim.uwb_patience:
+                mode = ALONE
+        elif uwb_target[i] >= 0 and not np.isnan(uwb_range[i]):
+            rep_contact[i, 0], rep_contact[i, 1] = uwb_target[i], uwb_range[i]
+        rep_mode[i] = mode
+        idle = state.plan_turn[i] == 0.0 and state.plan_drive[i] == 0.0
+        if mode == LEADER:
+            rep_q[i, 0], rep_q[i, 1], rep_phi[i] = 0.0, 0.0, 0.0
+            if idle and state.ready_since[i] >= 0:
+                if decision_answers[i] >= state.ready_since[i] and cmd_age[i] >= 0:
+                    state.plan_turn[i] = wrap(decision_heading[i])
+                    state.plan_drive[i] = lim.leader_leg
+                    state.ready_since[i] = -1
+                elif t - state.ready_since[i] > lim.leader_patience:
+                    _random_leg(seed, rid, t, state, i, lim)
+                    state.ready_since[i] = -1
+            elif idle:
+                state.ready_since[i] = t
+            rep_ready[i] = state.ready_since[i] >= 0
+            out_target[i] = _cycle(contact_ptr, contact_ids, i, t, rid)
+        elif mode == FOLLOWER:
+            state.ready_since[i] = -1
+            if idle and not np.isnan(qx):
+                _follower_move(seed, rid, t, i, qx, qy, phi, nbr_xy, nbr_ptr[i],
+                               nbr_ptr[i + 1], state, lim)
+            out_target[i] = leader[i]
+        else:
+            state.ready_since[i] = -1
+            if idle or (state.plan_drive[i] > 0.0 and not np.isnan(ir[i])
+                        and ir[i] < lim.stop_distance):
+                _random_leg(seed, rid, t, state, i, lim)
+            target = _cycle(contact_ptr, contact_ids, i, t, rid)
+            out_target[i] = leader[i] if role[i] == FOLLOWER and t % 2 == 0 else target
+        _execute(state, i, ir[i], lim, out_kind, out_value)

@@ -1,0 +1,97 @@
+"""Parameters of the three levels; each dataclass is one section of the run config.
+
+Defaults reproduce the paper's Method A where the paper gives values (th, k_e, k_c) and are
+our documented choices elsewhere. Distances in metres, angles in radians, times in steps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class IndividualParams:
+    """Individual level: random walk, leader following, probabilistic density control."""
+
+    stop_distance: float = 0.04
+    """An IR reading below this stops a forward drive (m)."""
+    walk_min: float = 0.10
+    """Shortest random-walk leg (m)."""
+    walk_max: float = 0.50
+    """Longest random-walk leg (m)."""
+    cohesion_radius: float = 0.45
+    """Followers farther than this from their leader walk back towards it (m)."""
+    pdc_step: float = 0.10
+    """Length of a PDC move proposal (m)."""
+    pdc_radius: float = 0.20
+    """Neighbours closer than this count for the local density rho (m)."""
+    pdc_cohesion_gain: float = 40.0
+    """Cohesion energy U(x) = gain * max(0, |x| - cohesion_radius)^2 (1/m^2)."""
+    leader_leg: float = 0.20
+    """Distance a leader drives per heading decision (m)."""
+    leader_patience: int = 12
+    """Steps a ready leader waits for its swarm agent before walking on its own."""
+    uwb_patience: int = 20
+    """Steps without a UWB fix to the leader before a follower explores alone."""
+    radio_patience: int = 30
+    """Steps without any plan from the system agent before a robot explores alone."""
+
+
+@dataclass(frozen=True)
+class SwarmParams:
+    """Swarm level: VFH + fuzzy inference heading selection (Section III-C)."""
+
+    sectors: int = 36
+    """Number N of angular sectors theta_i."""
+    th: float = 0.5
+    """Safety threshold of the fuzzy soft threshold (paper default 0.5)."""
+    k_e: float = 10.0
+    """Von Mises concentration of the exploration term P_e (paper default 10.0)."""
+    k_c: float = 5.0
+    """Steepness of the fuzzy soft threshold (collision suppression, paper default 5.0)."""
+    decay: float = 0.97
+    """Per-step decay of the weight of remembered IR hits."""
+    hit_range: float = 1.0
+    """Hits farther than this from the leader are forgotten; weight falls linearly to 0 (m)."""
+    memory: int = 96
+    """Most recent IR hits kept in the leader-frame obstacle memory."""
+    score_smoothing: float = 0.1
+    """EMA factor of the per-member collision, motion and exploration measures."""
+    motion_sigma: float = 0.04
+    """Prediction error (m) at which motion agreement m falls to exp(-1)."""
+    mobility_sectors: int = 8
+    """Sectors around the leader over which the mobility score s_m is aggregated."""
+
+
+@dataclass(frozen=True)
+class SystemParams:
+    """System level: branch / integrate / maintain (Section III-D, eq. 1)."""
+
+    branching: bool = False
+    """Branching and merging on (Method B) or off (Method A)."""
+    alpha: float = -1.0
+    """Weight of the collision fraction c_i in s_m (negative: collisions reduce mobility)."""
+    beta: float = 1.0
+    """Weight of the motion agreement m_i in s_m."""
+    gamma: float = 1.0
+    """Weight of the exploration contribution e_i in s_m."""
+    th_b: int = 10
+    """A swarm of at least th_b robots may branch."""
+    th_i: int = 3
+    """A swarm of at most th_i robots integrates (merges) into a swarm in contact."""
+    good_score: float = 0.55
+    """A sector with s_m at or above this is well scored (open to explore)."""
+    stuck_score: float = 0.25
+    """A swarm whose mean s_m stays below this is stuck and merges."""
+    stuck_steps: int = 60
+    """Steps a swarm's mean s_m must stay low to count as stuck."""
+    cooldown: int = 150
+    """Steps after a branch or merge during which the swarms involved do not restructure."""
+    decision_period: int = 10
+    """The system agent evaluates branch / merge every this many steps."""
+    contact_range: float = 1.5
+    """Leaders closer than this (UWB) are in contact for merging and joining (m)."""
+    contact_memory: int = 40
+    """A UWB contact is remembered for this many steps."""
+    lost_after: int = 40
+    """A robot not heard from for this many steps leaves its swarm."""

@@ -1,0 +1,327 @@
+"""Swarm level: the swarm agent's heading choice by VFH + fuzzy inference (Section III-C).
+
+The swarm agent keeps a memory of the IR hits its members report, as points in the leader's
+frame that move with the leader and fade. From it, per angular sector theta_i:
+
+- D(i): polar obstacle density (:func:`obstacle_histogram`),
+- P_d(i): traversability (:func:`traversability`),
+- P_e(i): exploration improvement, a von Mises term around the previous heading that
+  suppresses reversal (:func:`exploration_improvement`),
+- mu(i) = sigmoid(k_c * (P_d(i) - th)): the fuzzy soft threshold (:func:`fuzzy_membership`),
+- R(i) = mu(i) * P_e(i): the final histogram (:func:`final_histogram`),
+
+and theta_selected is drawn among the sectors in R's upper quartile with probability
+proportional to R (:func:`select_heading`). The leader's previous heading is the leader's
+current heading, i.e. angle 0 in its own frame.
+
+The agent also turns its members' reports into the per-member measures of the mobility score
+(collisions c, motion agreement m, exploration contribution e; see :mod:`agents.mobility`)
+for the system agent. :func:`swarm_step` runs any number of swarm agents at once.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numba as nb
+import numpy as np
+
+from agents.mobility import mobility_score, motion_agreement, predicted_position
+from sim.kernels import DRIVE, IDLE, ROTATE, wrap
+from sim.rng import uniform_at
+
+_VFH = np.uint64(6)
+
+
+class SwarmLimits(NamedTuple):
+    """Swarm-level parameters, flattened for the kernel."""
+
+    sectors: int
+    th: float
+    k_e: float
+    k_c: float
+    decay: float
+    hit_range: float
+    score_smoothing: float
+    motion_sigma: float
+    mobility_sectors: int
+    alpha: float
+    beta: float
+    gamma: float
+    radius: float
+    max_drive: float
+
+
+class SwarmMemory(NamedTuple):
+    """State of S swarm-agent slots over a run of N robots (updated in place)."""
+
+    hx: np.ndarray
+    hy: np.ndarray
+    hw: np.ndarray
+    hit_next: np.ndarray
+    leader_stamp: np.ndarray
+    answered: np.ndarray
+    prev_q: np.ndarray
+    prev_phi: np.ndarray
+    prev_stamp: np.ndarray
+    ema_c: np.ndarray
+    ema_m: np.ndarray
+    ema_e: np.ndarray
+
+    @staticmethod
+    def new(slots: int, n_robots: int, memory: int) -> SwarmMemory:
+        """Empty memory for ``slots`` swarm agents."""
+        z = np.zeros((slots, memory))
+        m = np.zeros((slots, n_robots))
+        return SwarmMemory(z.copy(), z.copy(), z.copy(), np.zeros(slots, np.int64),
+                           np.full(slots, -1, np.int64), np.full(slots, -1, np.int64),
+                           np.zeros((slots, n_robots, 2)), m.copy(),
+                           np.full((slots, n_robots), -1, np.int64), m.copy(),
+                           np.ones((slots, n_robots)), m.copy())
+
+    def reset(self, slot: int) -> None:
+        """Forget everything of one slot (the agent is bound to a new swarm)."""
+        for arr in (self.hx, self.hy, self.hw, self.prev_q, self.prev_phi, self.ema_c,
+                    self.ema_e):
+            arr[slot] = 0.0
+        self.ema_m[slot] = 1.0
+        self.hit_next[slot] = 0
+        self.leader_stamp[slot] = -1
+        self.answered[slot] = -1
+        self.prev_stamp[slot] = -1
+
+
+@nb.njit(cache=True)
+def sector_centres(n):
+    """Centres theta_i of n sectors, starting at angle 0 (straight ahead)."""
+    return np.arange(n) * (2.0 * np.pi / n)
+
+
+@nb.njit(cache=True)
+def sector_of(angle, n):
+    """Index of the sector (centred as in :func:`sector_centres`) containing ``angle``."""
+    width = 2.0 * np.pi / n
+    return int(np.floor((angle % (2.0 * np.pi)) / width + 0.5)) % n
+
+
+@nb.njit(cache=True)
+def obstacle_histogram(hx, hy, hw, n, hit_range):
+    """Polar obstacle density D(i): remembered hits, weighted by fading and nearness."""
+    d = np.zeros(n)
+    for k in range(hx.shape[0]):
+        if hw[k] <= 0.0:
+            continue
+        dist = np.hypot(hx[k], hy[k])
+        if dist < hit_range:
+            d[sector_of(np.arctan2(hy[k], hx[k]), n)] += hw[k] * (1.0 - dist / hit_range)
+    return d
+
+
+@nb.njit(cache=True)
+def traversability(d):
+    """P_d(i) = 1 / (1 + D'(i)), D' = D smoothed over adjacent sectors (the robot's width)."""
+    n = d.shape[0]
+    p = np.empty(n)
+    for i in range(n):
+        smooth = d[i] + 0.5 * (d[(i - 1) % n] + d[(i + 1) % n])
+        p[i] = 1.0 / (1.0 + smooth)
+    return p
+
+
+@nb.njit(cache=True)
+def exploration_improvement(theta, mu, k_e):
+    """P_e(i): von Mises density around the previous heading ``mu``, scaled to peak 1."""
+    return np.exp(k_e * (np.cos(theta - mu) - 1.0))
+
+
+@nb.njit(cache=True)
+def fuzzy_membership(p_d, th, k_c):
+    """Soft threshold mu(i) = 1 / (1 + exp(-k_c * (P_d(i) - th)))."""
+    return 1.0 / (1.0 + np.exp(-k_c * (p_d - th)))
+
+
+@nb.njit(cache=True)
+def final_histogram(p_d, p_e, th, k_c):
+    """R(i) = mu(i) * P_e(i)."""
+    return fuzzy_membership(p_d, th, k_c) * p_e
+
+
+@nb.njit(cache=True)
+def upper_quartile(r):
+    """The 75th percentile of r (linear interpolation, as numpy's default)."""
+    s = np.sort(r)
+    pos = 0.75 * (s.shape[0] - 1)
+    lo = int(np.floor(pos))
+    hi = min(lo + 1, s.shape[0] - 1)
+    return s[lo] + (s[hi] - s[lo]) * (pos - lo)
+
+
+@nb.njit(cache=True)
+def select_heading(r, theta, u):
+    """theta_selected: among sectors with R >= the upper quartile, pick one with prob ~ R."""
+    q = upper_quartile(r)
+    total = 0.0
+    for i in range(r.shape[0]):
+        if r[i] >= q:
+            total += r[i]
+    if total <= 0.0:
+        return theta[0]
+    target = u * total
+    acc = 0.0
+    last = 0
+    for i in range(r.shape[0]):
+        if r[i] >= q:
+            acc += r[i]
+            last = i
+            if acc > target:
+                return theta[i]
+    return theta[last]
+
+
+@nb.njit(cache=True)
+def vfh_heading(hx, hy, hw, lim, u):
+    """The whole VFH + fuzzy chain: memory -> D -> P_d, P_e -> R -> theta_selected."""
+    theta = sector_centres(lim.sectors)
+    d = obstacle_histogram(hx, hy, hw, lim.sectors, lim.hit_range)
+    r = final_histogram(traversability(d), exploration_improvement(theta, 0.0, lim.k_e),
+                        lim.th, lim.k_c)
+    return wrap(select_heading(r, theta, u))
+
+
+@nb.njit(cache=True)
+def _move_memory(mem, s, odom_kind, odom_value, lim):
+    """Carry the hit memory into the leader's new frame after its last motion, and fade it."""
+    c, sn = 1.0, 0.0
+    dx = 0.0
+    if odom_kind == ROTATE:
+        c, sn = np.cos(-odom_value), np.sin(-odom_value)
+    elif odom_kind == DRIVE:
+        dx = odom_value
+    for k in range(mem.hx.shape[1]):
+        if mem.hw[s, k] <= 0.0:
+            continue
+        x = mem.hx[s, k] - dx
+        y = mem.hy[s, k]
+        mem.hx[s, k] = c * x - sn * y
+        mem.hy[s, k] = sn * x + c * y
+        mem.hw[s, k] *= lim.decay
+        if mem.hw[s, k] < 0.02 or np.hypot(mem.hx[s, k], mem.hy[s, k]) > lim.hit_range:
+            mem.hw[s, k] = 0.0
+
+
+@nb.njit(cache=True)
+def _remember_hit(mem, s, x, y):
+    k = mem.hit_next[s]
+    mem.hx[s, k], mem.hy[s, k], mem.hw[s, k] = x, y, 1.0
+    mem.hit_next[s] = (k + 1) % mem.hx.shape[1]
+
+
+@nb.njit(cache=True)
+def _update_member(mem, s, rid, stamp, qx, qy, phi, collided, okind, ovalue, lkind, lvalue,
+                   is_leader, lim):
+    """Fold one report into the member's collision / motion / exploration averages."""
+    a = lim.score_smoothing
+    drove = okind == DRIVE and ovalue != 0.0
+    mem.ema_c[s, rid] += a * ((1.0 if collided else 0.0) - mem.ema_c[s, rid])
+    if is_leader:
+        if drove:
+            agree = 0.0 if collided else 1.0
+            mem.ema_m[s, rid] += a * (agree - mem.ema_m[s, rid])
+            mem.ema_e[s, rid] += a * (agree * abs(ovalue) / lim.max_drive - mem.ema_e[s, rid])
+        return
+    fresh = mem.prev_stamp[s, rid] == stamp - 1 and not np.isnan(qx)
+    if fresh and (drove or lkind != IDLE):
+        px, py = predicted_position(mem.prev_q[s, rid, 0], mem.prev_q[s, rid, 1],
+                                    mem.prev_phi[s, rid], okind, ovalue, lkind, lvalue)
+        agree = motion_agreement(px - qx, py - qy, lim.motion_sigma)
+        mem.ema_m[s, rid] += a * (agree - mem.ema_m[s, rid])
+        outward = 0.0
+        if drove:
+            pq = np.hypot(mem.prev_q[s, rid, 0], mem.prev_q[s, rid, 1])
+            if pq > 1e-6:
+                hx, hy = np.cos(-mem.prev_phi[s, rid]), np.sin(-mem.prev_phi[s, rid])
+                radial = (hx * mem.prev_q[s, rid, 0] + hy * mem.prev_q[s, rid, 1]) / pq
+                outward = max(ovalue * radial, 0.0) / lim.max_drive
+        mem.ema_e[s, rid] += a * (agree * outward - mem.ema_e[s, rid])
+    if not np.isnan(qx):
+        mem.prev_q[s, rid, 0], mem.prev_q[s, rid, 1], mem.prev_phi[s, rid] = qx, qy, phi
+        mem.prev_stamp[s, rid] = stamp
+
+
+@nb.njit(cache=True)
+def swarm_step(seed, swarm_ids, leaders, ptr, rid, stamp, ready, q, phi, ir, collided,
+               odom_kind, odom_value, mem, lim, out_heading, out_answers, out_sector,
+               out_score, out_sector_scores, out_mean_score):
+    """Advance S swarm agents by one step from their members' latest reports.
+
+    Reports of slot s are rows ptr[s]:ptr[s+1] (in robot-id order) of the report arrays;
+    only fresh ones (stamp newer than what the slot has seen) change the memory.
+    ``out_answers[s]`` is the leader report stamp the heading answers, or -1 (no decision).
+    """
+    for s in range(leaders.shape[0]):
+        out_heading[s], out_answers[s] = 0.0, -1
+        lo, hi = ptr[s], ptr[s + 1]
+        lead = -1
+        for k in range(lo, hi):
+            if rid[k] == leaders[s]:
+                lead = k
+        lkind, lvalue = IDLE, 0.0
+        if lead >= 0 and stamp[lead] > mem.leader_stamp[s]:
+            lkind, lvalue = odom_kind[lead], odom_value[lead]
+            _move_memory(mem, s, lkind, lvalue, lim)
+            mem.leader_stamp[s] = stamp[lead]
+        for k in range(lo, hi):
+            r = rid[k]
+            if stamp[k] <= mem.prev_stamp[s, r] or np.isnan(q[k, 0]):
+                continue
+            hx, hy = np.cos(-phi[k]), np.sin(-phi[k])
+            if not np.isnan(ir[k]):
+                reach = lim.radius + ir[k]
+                _remember_hit(mem, s, q[k, 0] + hx * reach, q[k, 1] + hy * reach)
+            if collided[k]:
+                sign = 1.0 if odom_value[k] >= 0.0 else -1.0
+                reach = sign * (lim.radius + 0.01)
+                _remember_hit(mem, s, q[k, 0] + hx * reach, q[k, 1] + hy * reach)
+            _update_member(mem, s, r, stamp[k], q[k, 0], q[k, 1], phi[k], collided[k],
+                           odom_kind[k], odom_value[k], lkind, lvalue, k == lead, lim)
+        _sector_scores(mem, s, lo, hi, rid, q, lead, lim, out_sector, out_score,
+                       out_sector_scores, out_mean_score)
+        if lead >= 0 and ready[lead] and stamp[lead] > mem.answered[s]:
+            u = uniform_at(np.uint64(seed), np.uint64(swarm_ids[s]), np.uint64(stamp[lead]),
+                           _VFH, np.uint64(0))
+            out_heading[s] = vfh_heading(mem.hx[s], mem.hy[s], mem.hw[s], lim, u)
+            out_answers[s] = stamp[lead]
+            mem.answered[s] = stamp[lead]
+
+
+@nb.njit(cache=True)
+def _sector_scores(mem, s, lo, hi, rid, q, lead, lim, out_sector, out_score,
+                   out_sector_scores, out_mean_score):
+    """Per-member s_m and its mean per mobility sector around the leader (eq. 1)."""
+    n = lim.mobility_sectors
+    c_sum, m_sum, e_sum = np.zeros(n), np.zeros(n), np.zeros(n)
+    count = np.zeros(n)
+    total, members = 0.0, 0
+    for k in range(lo, hi):
+        r = rid[k]
+        score = mobility_score(mem.ema_c[s, r], mem.ema_m[s, r], mem.ema_e[s, r],
+                               lim.alpha, lim.beta, lim.gamma)
+        out_score[k] = score
+        total += score
+        members += 1
+        out_sector[k] = -1
+        if k == lead or np.isnan(q[k, 0]):
+            continue
+        sec = sector_of(np.arctan2(q[k, 1], q[k, 0]), n)
+        out_sector[k] = sec
+        c_sum[sec] += mem.ema_c[s, r]
+        m_sum[sec] += mem.ema_m[s, r]
+        e_sum[sec] += mem.ema_e[s, r]
+        count[sec] += 1.0
+    for j in range(n):
+        out_sector_scores[s, j] = np.nan
+        if count[j] > 0:
+            out_sector_scores[s, j] = mobility_score(c_sum[j] / count[j], m_sum[j] / count[j],
+                                                     e_sum[j] / count[j], lim.alpha,
+                                                     lim.beta, lim.gamma)
+    out_mean_score[s] = total / members if members else np.nan
