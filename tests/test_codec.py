@@ -1,0 +1,297 @@
+"""Codec: every schema round-trips; every bad payload is Rejected with the right kind."""
+
+from __future__ import annotations
+
+import logging
+import math
+from typing import Any
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from runtime import codec
+from runtime.codec import (
+    DECODE_KINDS,
+    MAX_PAYLOAD,
+    SCHEMA_VERSION,
+    SCHEMAS,
+    Field,
+    Rejected,
+    Rejections,
+    decode,
+    encode,
+)
+from runtime.keys import ROUTES
+
+
+def strategy(f: Field) -> st.SearchStrategy[Any]:
+    """Values valid for ``f``, derived from its spec."""
+    if f.kind == "int":
+        base = st.integers(int(f.lo), int(f.hi))
+    elif f.kind == "float":
+        base = st.floats(f.lo, f.hi, allow_nan=False, allow_infinity=False)
+    elif f.kind == "bool":
+        base = st.booleans()
+    elif f.kind == "str":
+        base = st.text(max_size=min(f.max_len, 20))
+    elif f.kind == "list":
+        base = st.lists(strategy(f.item), max_size=min(f.max_len, 5))
+    elif f.kind == "tuple":
+        base = st.tuples(*(strategy(s) for s in f.fields)).map(list)
+    elif f.kind == "map":
+        base = st.fixed_dictionaries({s.name: strategy(s) for s in f.fields})
+    else:
+        leaf = st.none() | st.booleans() | st.integers(-5, 5) | st.text(max_size=5)
+        base = st.dictionaries(st.text(max_size=5), leaf | st.lists(leaf, max_size=3),
+                               max_size=4)
+    return st.none() | base if f.nullable else base
+
+
+def message(name: str) -> st.SearchStrategy[dict[str, Any]]:
+    """Valid field maps for message type ``name``."""
+    return st.fixed_dictionaries({f.name: strategy(f) for f in SCHEMAS[name].fields})
+
+
+def example(name: str) -> dict[str, Any]:
+    """One deterministic valid field map of ``name`` (each field at its lower bound)."""
+    return _minimal(SCHEMAS[name].fields)
+
+
+def _minimal(fields: tuple[Field, ...]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for f in fields:
+        if f.kind == "int":
+            out[f.name] = int(f.lo)
+        elif f.kind == "float":
+            out[f.name] = float(f.lo)
+        elif f.kind == "bool":
+            out[f.name] = True
+        elif f.kind == "str":
+            out[f.name] = "x"
+        elif f.kind == "list":
+            out[f.name] = []
+        elif f.kind == "tuple":
+            out[f.name] = list(_minimal(f.fields).values())
+        elif f.kind == "map":
+            out[f.name] = _minimal(f.fields)
+        else:
+            out[f.name] = {}
+    return out
+
+
+def raw(obj: Any) -> bytes:
+    return msgpack.packb(obj, use_bin_type=True)
+
+
+def valid_map(name: str, **changes: Any) -> dict[str, Any]:
+    return {"v": SCHEMA_VERSION, "type": name, **example(name), **changes}
+
+
+def kind_of(payload: bytes, expected: str | None = None) -> str:
+    with pytest.raises(Rejected) as info:
+        decode(payload, expected)
+    return info.value.kind
+
+
+# ---------------------------------------------------------------------------------- round trip
+
+
+@pytest.mark.parametrize("name", sorted(SCHEMAS))
+@settings(max_examples=40, deadline=None)
+@given(data=st.data())
+def test_every_schema_round_trips(name: str, data: st.DataObject) -> None:
+    fields = data.draw(message(name))
+    out = decode(encode(name, **fields), expected_type=name)
+    assert out == {"v": SCHEMA_VERSION, "type": name, **fields}
+
+
+def test_round_trip_of_a_realistic_report() -> None:
+    fields = dict(step=12, robot=3, swarm=1, leader=0, role=0, pos=[0.12, -0.3],
+                  rel_heading=0.5, ir=None, collided=False, odom_kind=0, odom_value=0.02,
+                  contacts=[[0, 0.4], [5, 1.25]])
+    msg = decode(encode("report", **fields), "report")
+    assert msg["pos"] == [0.12, -0.3] and msg["contacts"][1] == [5, 1.25]
+    assert msg["step"] == 12 and msg["type"] == "report" and msg["v"] == SCHEMA_VERSION
+
+
+def test_encode_accepts_numpy_values_and_returns_plain_python() -> None:
+    fields = example("swarm_cmd") | dict(step=np.int64(4), heading=np.float32(0.5),
+                                         members=np.arange(3), positions=np.zeros(6))
+    msg = decode(encode("swarm_cmd", **fields))
+    assert msg["members"] == [0, 1, 2] and msg["positions"] == [0.0] * 6
+    assert type(msg["step"]) is int and type(msg["heading"]) is float
+
+
+def test_int_is_accepted_for_a_float_field_and_comes_back_as_float() -> None:
+    msg = decode(raw(valid_map("cmd", value=1)))
+    assert msg["value"] == 1.0 and type(msg["value"]) is float
+
+
+def test_every_route_message_has_a_schema() -> None:
+    for route in ROUTES.values():
+        assert route.message is None or route.message in SCHEMAS, route
+
+
+def test_optional_field_decodes_as_its_default(monkeypatch: pytest.MonkeyPatch) -> None:
+    schema = codec.Schema("probe", (codec.Int("step", 0, 10),
+                                    codec.Int("n", 0, 5, optional=True, default=3)))
+    monkeypatch.setitem(SCHEMAS, "probe", schema)
+    assert decode(raw({"v": SCHEMA_VERSION, "type": "probe", "step": 1}))["n"] == 3
+    assert decode(encode("probe", step=1, n=4))["n"] == 4
+
+
+# ---------------------------------------------------------------------------------- rejections
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=300))
+def test_random_bytes_are_rejected_with_a_known_kind(payload: bytes) -> None:
+    try:
+        decode(payload)
+    except Rejected as err:
+        assert err.kind in DECODE_KINDS
+
+
+_json = st.recursive(
+    st.none() | st.booleans() | st.integers(-2**63, 2**64 - 1) | st.floats() | st.text()
+    | st.binary(max_size=8),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=6), inner,
+                                                                 max_size=4),
+    max_leaves=12,
+)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.sampled_from(sorted(SCHEMAS)), st.data(), _json)
+def test_a_field_replaced_by_any_value_is_accepted_or_rejected(
+        name: str, data: st.DataObject, value: Any) -> None:
+    field = data.draw(st.sampled_from(SCHEMAS[name].field_names()))
+    try:
+        out = decode(raw(valid_map(name, **{field: value})))
+    except Rejected as err:
+        assert err.kind in DECODE_KINDS
+    else:
+        assert out["type"] == name
+
+
+@pytest.mark.parametrize("payload, kind", [
+    (b"\xc1", "malformed"),
+    (b"", "malformed"),
+    (raw([1, 2, 3]), "malformed"),
+    (raw("text"), "malformed"),
+    (raw(valid_map("done")) + b"\x00", "malformed"),
+    (b"\x81\xa1v\xa2\xff\xfe", "malformed"),  # invalid UTF-8 in a string
+    (raw({1: 2}), "malformed"),  # strict_map_key
+    (msgpack.packb(msgpack.ExtType(5, b"xx")), "malformed"),
+    (raw({"type": "done", "step": 0, "role": "sim"}), "version"),
+    (raw({**valid_map("done"), "v": 2}), "version"),
+    (raw({**valid_map("done"), "v": "1"}), "version"),
+    (raw({**valid_map("done"), "v": True}), "version"),
+    (raw({"v": SCHEMA_VERSION, "step": 0, "role": "sim"}), "type"),
+    (raw(valid_map("done", type="nope")), "type"),
+    (raw(valid_map("done", type=7)), "type"),
+])
+def test_rejection_kinds(payload: bytes, kind: str) -> None:
+    assert kind_of(payload) == kind
+
+
+def test_oversized_is_checked_before_unpacking() -> None:
+    assert kind_of(b"\xc1" * (MAX_PAYLOAD + 1)) == "oversized"
+    with pytest.raises(Rejected) as info:
+        encode("clock", step=0, alive=[], roles=["r" * 64] * 2000)
+    assert info.value.kind == "oversized"
+
+
+def test_unexpected_type_is_rejected() -> None:
+    assert kind_of(encode("done", step=1, role="sim"), expected="cmd") == "type"
+
+
+def test_non_bytes_payload_is_malformed() -> None:
+    assert kind_of("not bytes") == "malformed"  # type: ignore[arg-type]
+
+
+def _fields_with_kind(kinds: tuple[str, ...]) -> list[tuple[str, str]]:
+    return [(s.name, f.name) for s in SCHEMAS.values() for f in s.fields if f.kind in kinds]
+
+
+@pytest.mark.parametrize("name", sorted(SCHEMAS))
+def test_missing_and_extra_fields_are_schema_errors(name: str) -> None:
+    for field in SCHEMAS[name].field_names():
+        body = valid_map(name)
+        del body[field]
+        assert kind_of(raw(body)) == "schema", field
+    assert kind_of(raw(valid_map(name, surplus=1))) == "schema"
+
+
+@pytest.mark.parametrize("name, field", _fields_with_kind(("int", "float", "bool", "str",
+                                                            "list", "map", "free", "tuple")))
+def test_wrong_types_are_schema_errors(name: str, field: str) -> None:
+    f = next(f for f in SCHEMAS[name].fields if f.name == field)
+    wrong = [0] if f.kind in ("int", "float", "bool", "str") else "text"
+    assert kind_of(raw(valid_map(name, **{field: wrong}))) == "schema"
+    if f.kind in ("int", "float"):
+        assert kind_of(raw(valid_map(name, **{field: True}))) == "schema"
+    if not f.nullable:
+        assert kind_of(raw(valid_map(name, **{field: None}))) == "schema"
+
+
+@pytest.mark.parametrize("name, field", _fields_with_kind(("float",)))
+def test_nan_and_inf_are_nonfinite(name: str, field: str) -> None:
+    for bad in (math.nan, math.inf, -math.inf):
+        assert kind_of(raw(valid_map(name, **{field: bad}))) == "nonfinite"
+        with pytest.raises(Rejected, match="nonfinite"):
+            encode(name, **(example(name) | {field: bad}))
+
+
+@pytest.mark.parametrize("name, field", _fields_with_kind(("int", "float")))
+def test_numbers_out_of_range_are_range_errors(name: str, field: str) -> None:
+    f = next(f for f in SCHEMAS[name].fields if f.name == field)
+    for bad in (f.lo - 1, f.hi + 1):
+        bad = int(bad) if f.kind == "int" else float(bad)
+        assert kind_of(raw(valid_map(name, **{field: bad}))) == "range"
+
+
+def test_nested_errors_name_their_path() -> None:
+    body = valid_map("report", contacts=[[1, 0.5], [2, math.nan]])
+    with pytest.raises(Rejected, match=r"report\.contacts\[1\]\[1\]") as info:
+        decode(raw(body))
+    assert info.value.kind == "nonfinite"
+    uwb = {"target": 1, "range": 1.0, "bearing": 0.0}
+    assert kind_of(raw(valid_map("obs", uwb=uwb))) == "schema"
+    assert kind_of(raw(valid_map("report", pos=[1.0]))) == "schema"
+    assert kind_of(raw(valid_map("done", role="r" * 65))) == "range"
+    assert kind_of(raw(valid_map("swarm_stats", sector_scores=[0.0] * 361))) == "range"
+
+
+def test_free_map_rejects_nonfinite_and_too_deep_values() -> None:
+    assert kind_of(raw(valid_map("fault", args={"loss": math.nan}))) == "nonfinite"
+    assert kind_of(raw(valid_map("fault", args={"a": [[[[[1]]]]]}))) == "range"
+    args = {"loss": 0.4, "between": [["robot/1", "robot/2"], "system"]}
+    assert decode(encode("fault", step=3, action="loss", args=args))["args"] == args
+
+
+def test_rejected_only_takes_known_kinds() -> None:
+    with pytest.raises(ValueError, match="unknown rejection kind"):
+        Rejected("weird", "x")
+
+
+# ---------------------------------------------------------------------------------- accounting
+
+
+def test_rejections_count_all_and_log_the_first_of_each_kind_once(
+        caplog: pytest.LogCaptureFixture) -> None:
+    rej = Rejections()
+    with caplog.at_level(logging.WARNING, logger="runtime.codec"):
+        for payload in (b"\xc1", b"\xc1", raw(valid_map("done", v=9)), b"\xc1"):
+            assert rej.decode("robot/1", "k", payload) is None
+        assert rej.decode("system", "k", b"\xc1") is None
+        assert rej.decode("system", "k", encode("done", step=0, role="a")) is not None
+    rej.record("robot/1", Rejected("stale", "step 3 < 4"))
+    assert rej.as_dict() == {"robot/1": {"malformed": 3, "stale": 1, "version": 1},
+                             "system": {"malformed": 1}}
+    assert rej.count() == 6 and rej.count(kind="malformed") == 4
+    assert rej.count(role="robot/1", kind="version") == 1
+    assert len(caplog.records) == 4

@@ -1,0 +1,296 @@
+"""Impairment: a pure, deterministic function of (seed, key, receiver, stamp) and the rules."""
+
+from __future__ import annotations
+
+import multiprocessing
+import random
+
+import numpy as np
+import pytest
+
+from runtime import codec
+from runtime.impairment import (
+    ConfigError,
+    ImpairmentModel,
+    LinkStats,
+    parse_rule,
+    parse_rules,
+)
+from runtime.keys import Keys
+
+K = Keys("imp")
+ROBOTS = [f"robot/{i}" for i in range(6)]
+AGENTS = [f"swarm-agent/{s}" for s in range(3)]
+RECEIVERS = [*ROBOTS, *AGENTS, "system"]
+RADIO = [*(K.report(i) for i in range(6)), *(K.swarm_cmd(s) for s in range(3)),
+         *(K.swarm_stats(s) for s in range(3)), K.plan()]
+
+MIXED = [
+    {"loss": 0.2, "keys": ["radio/robot/*/report"]},
+    {"delay": 1, "jitter": 2, "from_step": 5, "to_step": 40},
+    {"burst": {"p_good_to_bad": 0.1, "p_bad_to_good": 0.3}, "to": ["system"]},
+    {"partition": True, "between": [["robot/0", "robot/1"], "swarm-agent/*"],
+     "from_step": 20, "to_step": 30},
+]
+
+
+def table(model: ImpairmentModel, stamps: range = range(60),
+          keys: list[str] = RADIO) -> dict[tuple[str, str, int], int | None]:
+    return {(k, r, s): model.visible_from(k, r, s) for k in keys for r in RECEIVERS
+            for s in stamps}
+
+
+def _child_table(seed: int, out: multiprocessing.Queue) -> None:
+    out.put(table(ImpairmentModel.from_config(seed, MIXED)))
+
+
+# ----------------------------------------------------------------------------------- determinism
+
+
+def test_same_inputs_same_outputs_in_any_query_order() -> None:
+    forward = table(ImpairmentModel.from_config(11, MIXED))
+    model, queries = ImpairmentModel.from_config(11, MIXED), list(forward)
+    random.Random(3).shuffle(queries)
+    assert {q: model.visible_from(*q) for q in queries} == forward
+    assert None in forward.values()
+    assert any(v is not None and v > s + 1 for (_, _, s), v in forward.items())
+    assert table(ImpairmentModel.from_config(12, MIXED)) != forward
+
+
+def test_the_function_is_the_same_in_another_process() -> None:
+    ctx = multiprocessing.get_context("spawn")
+    out = ctx.Queue()
+    child = ctx.Process(target=_child_table, args=(11, out))
+    child.start()
+    theirs = out.get(timeout=30)
+    child.join(10)
+    assert theirs == table(ImpairmentModel.from_config(11, MIXED))
+
+
+def test_the_run_id_does_not_change_the_draws() -> None:
+    model, other = ImpairmentModel.from_config(5, MIXED), Keys("another-run")
+    for i in range(6):
+        for s in range(50):
+            assert model.visible_from(K.report(i), "system", s) == model.visible_from(
+                other.report(i), "system", s)
+
+
+def test_no_rules_means_one_step_for_radio_and_none_for_the_rest() -> None:
+    model = ImpairmentModel(1)
+    assert set(table(model, range(3)).values()) == {1, 2, 3}
+    assert model.visible_from(K.obs(1), "robot/1", 7) == 7
+
+
+def test_only_radio_keys_are_impaired() -> None:
+    model = ImpairmentModel.from_config(1, [{"partition": True, "keys": ["**"]}])
+    assert all(v is None for v in table(model, range(5)).values())
+    for key in (K.obs(1), K.cmd(1), K.clock(), K.done("robot/1"), K.telemetry("x"),
+                K.admin("fault")):
+        assert model.visible_from(key, "robot/1", 9) == 9
+
+
+# ----------------------------------------------------------------------------------- statistics
+
+
+def _drops(model: ImpairmentModel, receiver: str, n: int, key: str = K.report(0)) -> np.ndarray:
+    return np.array([model.visible_from(key, receiver, s) is None for s in range(n)])
+
+
+def test_iid_loss_rate_is_within_statistical_bounds() -> None:
+    p, n = 0.3, 4000
+    model = ImpairmentModel.from_config(2, [{"loss": p}])
+    rate = np.mean([_drops(model, r, n).mean() for r in ("system", "swarm-agent/0")])
+    assert abs(rate - p) < 5 * np.sqrt(p * (1 - p) / (2 * n))
+
+
+def test_jitter_spreads_uniformly_over_its_range() -> None:
+    model = ImpairmentModel.from_config(3, [{"delay": 2, "jitter": 3}])
+    extra = np.array([model.visible_from(K.plan(), "robot/2", s) - s - 1 for s in range(4000)])
+    assert extra.min() == 2 and extra.max() == 5
+    counts = np.bincount(extra - 2)
+    assert np.all(np.abs(counts / len(extra) - 0.25) < 0.03), counts
+
+
+def _burst_lengths(drops: np.ndarray) -> list[int]:
+    lengths, run = [], 0
+    for dropped in drops:
+        if dropped:
+            run += 1
+        elif run:
+            lengths.append(run)
+            run = 0
+    return lengths
+
+
+def test_gilbert_elliott_produces_bursts_of_mean_length_one_over_p_bad_to_good() -> None:
+    p_gb, p_bg, n = 0.05, 0.2, 8000
+    model = ImpairmentModel.from_config(4, [{"burst": {"p_good_to_bad": p_gb,
+                                                       "p_bad_to_good": p_bg}}])
+    drops = _drops(model, "system", n)
+    lengths = _burst_lengths(drops)
+    assert abs(np.mean(lengths) - 1 / p_bg) < 0.2 / p_bg, np.mean(lengths)
+    assert abs(drops.mean() - p_gb / (p_gb + p_bg)) < 0.06
+    iid = _drops(ImpairmentModel.from_config(4, [{"loss": float(drops.mean())}]), "system", n)
+    assert np.mean(_burst_lengths(iid)) < np.mean(lengths) / 2
+
+
+def test_loss_inside_the_good_and_bad_states() -> None:
+    ge = {"p_good_to_bad": 0.0, "p_bad_to_good": 1.0, "loss_in_good": 0.5, "loss_in_bad": 1.0}
+    drops = _drops(ImpairmentModel.from_config(6, [{"burst": ge}]), "system", 4000)
+    assert abs(drops.mean() - 0.5) < 0.04  # never leaves Good
+
+
+# ----------------------------------------------------------------------------- partitions, time
+
+
+def _endpoint_of(key: str) -> str:
+    family, ident = K.parse(key)
+    return {"report": f"robot/{ident}", "plan": "system"}.get(family, f"swarm-agent/{ident}")
+
+
+def test_partition_drops_exactly_the_cross_group_pairs() -> None:
+    group_a = {"robot/0", "robot/1", "robot/2", "swarm-agent/0"}
+    group_b = {"robot/3", "swarm-agent/1", "system"}
+    model = ImpairmentModel.from_config(1, [{"partition": True, "between": [
+        ["robot/0", "robot/1", "robot/2", "swarm-agent/0"],
+        ["robot/3", "swarm-agent/1", "system"]]}])
+    for (key, receiver, stamp), visible in table(model, range(2)).items():
+        sender = _endpoint_of(key)
+        cross = {sender, receiver} & group_a and {sender, receiver} & group_b and (
+            (sender in group_a) != (receiver in group_a))
+        assert (visible is None) == bool(cross), (key, receiver)
+        if visible is not None:
+            assert visible == stamp + 1
+
+
+def test_from_and_to_select_one_direction() -> None:
+    model = ImpairmentModel.from_config(1, [{"partition": True, "from": "robot/*",
+                                             "to": ["system"]}])
+    assert model.visible_from(K.report(2), "system", 0) is None
+    assert model.visible_from(K.report(2), "swarm-agent/0", 0) == 1
+    assert model.visible_from(K.plan(), "robot/2", 0) == 1
+
+
+def test_windows_are_respected() -> None:
+    model = ImpairmentModel.from_config(1, [{"partition": True, "from_step": 10, "to_step": 20},
+                                            {"delay": 3, "from_step": 30}])
+    for s in range(60):
+        visible = model.visible_from(K.swarm_cmd(1), "robot/4", s)
+        assert visible == (None if 10 <= s < 20 else s + 1 + (3 if s >= 30 else 0)), s
+
+
+def test_live_fault_changes_only_stamps_from_its_step_and_heal_restores() -> None:
+    model = ImpairmentModel.from_config(9, MIXED[:3])
+    before = table(model)
+    fault = codec.decode(codec.encode("fault", step=25, action="loss",
+                                      args={"loss": 0.5, "between": ["robot/*", "system"]}))
+    rules = model.apply_fault(fault)
+    assert rules[-1]["loss"] == 0.5 and rules[-1]["from_step"] == 25
+    after = table(model)
+    changed = {q for q in before if before[q] != after[q]}
+    assert changed and all(s >= 25 for _, _, s in changed)
+    model.apply_fault({"step": 40, "action": "heal", "args": {"kind": "loss"}})
+    healed = table(model)
+    assert all(healed[q] == after[q] for q in before if q[2] < 40)
+    # the loss rules end at 40; the delay rule had ended, the burst rule still runs
+    assert [r.kind for r in model.rules] == ["loss", "delay", "burst", "loss"]
+    assert model.rules[0].to_step == 40 and model.rules[2].to_step is None
+    reference = ImpairmentModel(9, model.rules)
+    assert table(reference) == healed
+
+
+def test_heal_everything_and_show() -> None:
+    model = ImpairmentModel.from_config(9, MIXED)
+    shown = model.apply_fault({"step": 3, "action": "show"})
+    assert shown == model.describe() and len(shown) == 4
+    model.apply_fault({"step": 3, "action": "heal"})
+    assert all(model.visible_from(k, "system", s) == s + 1 for k in RADIO for s in range(3, 50))
+
+
+def test_live_partition_and_jitter_faults() -> None:
+    model = ImpairmentModel(1)
+    model.apply_fault({"step": 10, "action": "partition", "args": {"between": ["robot/1",
+                                                                              "swarm-agent/0"]}})
+    model.apply_fault({"step": 10, "action": "jitter", "args": {"jitter": 2}})
+    assert model.visible_from(K.report(1), "swarm-agent/0", 9) == 10
+    assert model.visible_from(K.report(1), "swarm-agent/0", 10) is None
+    assert 11 <= model.visible_from(K.report(1), "system", 10) <= 13
+
+
+# ---------------------------------------------------------------------------------- validation
+
+
+@pytest.mark.parametrize("cfg, where", [
+    ({"loss": 1.5}, "impairment.loss"),
+    ({"loss": True}, "impairment.loss"),
+    ({"los": 0.1}, "impairment.los"),
+    ({"from_step": 0}, "no effect"),
+    ({"loss": 0.1, "partition": True}, "impairment.partition"),
+    ({"delay": -1}, "impairment.delay"),
+    ({"jitter": 1.5}, "impairment.jitter"),
+    ({"loss": 0.1, "from_step": 5, "to_step": 5}, "impairment.to_step"),
+    ({"loss": 0.1, "from_step": "5"}, "impairment.from_step"),
+    ({"loss": 0.1, "keys": ["body/**"]}, r"impairment.keys\[0\]"),
+    ({"loss": 0.1, "keys": ["radio/ro*"]}, r"impairment.keys\[0\]"),
+    ({"loss": 0.1, "between": ["swarm/2", "system"]}, r"impairment.between\[0\]\[0\]"),
+    ({"loss": 0.1, "between": ["system"]}, "impairment.between"),
+    ({"loss": 0.1, "between": ["system", "robot/1"], "to": "system"}, "impairment.to"),
+    ({"loss": 0.1, "to": ["robot/x"]}, r"impairment.to\[0\]"),
+    ({"loss": 0.1, "from": []}, "impairment.from"),
+    ({"partition": False}, "impairment.partition"),
+    ({"burst": {"p_good_to_bad": 0.1}}, "impairment.burst.p_bad_to_good"),
+    ({"burst": {"p_good_to_bad": 0.1, "p_bad_to_good": 0.2, "x": 1}}, "impairment.burst.x"),
+    ({"burst": {"p_good_to_bad": 0.1, "p_bad_to_good": 2}}, "impairment.burst.p_bad_to_good"),
+])
+def test_config_errors_name_the_key(cfg: dict, where: str) -> None:
+    with pytest.raises(ConfigError, match=where):
+        parse_rule(cfg)
+
+
+def test_rule_lists_are_indexed_in_errors_and_round_trip_through_describe() -> None:
+    with pytest.raises(ConfigError, match=r"impairment\[1\]\.loss"):
+        parse_rules([{"loss": 0.1}, {"loss": -0.1}])
+    model = ImpairmentModel.from_config(2, MIXED)
+    assert parse_rules(model.describe()) == list(model.rules)
+
+
+@pytest.mark.parametrize("command, where", [
+    ({"action": "loss"}, "fault.step"),
+    ({"step": 1, "action": "explode"}, "fault.action"),
+    ({"step": 1, "action": "loss", "args": {}}, "fault.args.loss"),
+    ({"step": 5, "action": "loss", "args": {"loss": 0.1, "from_step": 2}}, "fault.args.from_step"),
+    ({"step": 5, "action": "delay", "args": {"delay": 1, "loss": 0.1}}, "fault.args"),
+    ({"step": 5, "action": "heal", "args": {"kind": "noise"}}, "fault.args.kind"),
+    ({"step": 5, "action": "loss", "args": [1]}, "fault.args"),
+])
+def test_fault_errors_name_the_key(command: dict, where: str) -> None:
+    with pytest.raises(ConfigError, match=where):
+        ImpairmentModel(1).apply_fault(command)
+
+
+def test_unknown_receivers_are_rejected() -> None:
+    for bad in ("swarm/2", "robot/x", "system/1", "sim"):
+        with pytest.raises(ValueError, match="unknown receiver"):
+            ImpairmentModel(1).visible_from(K.plan(), bad, 0)
+    with pytest.raises(ValueError, match="stamp"):
+        ImpairmentModel(1).visible_from(K.plan(), "system", -1)
+
+
+# ------------------------------------------------------------------------------------ counting
+
+
+def test_link_stats_count_merge_and_export() -> None:
+    stats, other = LinkStats(), LinkStats()
+    stats.add_key(K.report(1), "sent", 3)
+    stats.add_key(K.report(1), "dropped")
+    stats.add("body", "delivered", 2)
+    other.add("radio", "lost", 4)
+    stats.merge(other)
+    stats.merge({"radio": {"sent": 1}})
+    data = stats.as_dict()
+    assert data["radio"] == {"sent": 4, "delivered": 0, "dropped": 1, "lost": 4}
+    assert data["body"]["delivered"] == 2 and set(data) == {"body", "radio", "control",
+                                                            "telemetry", "admin"}
+    assert stats.get("radio", "sent") == 4
+    with pytest.raises(ValueError, match="link"):
+        stats.add("wifi", "sent")
