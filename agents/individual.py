@@ -9,8 +9,9 @@ swarm-mates' leader-frame positions from its swarm agent's broadcast.
   a random direction and accept it by a Metropolis rule on local density with a cohesion
   energy around the leader; walk back towards the leader when farther than the cohesion
   radius.
-- Leader: when idle it reports ``ready``; its swarm agent answers with a heading; the
-  leader turns to it and drives one leg.
+- Leader: when idle it reports ``ready``; its swarm agent answers with a heading and a leg
+  length (0: hold, let the swarm gather); the leader turns to it and drives the leg. Without
+  any swarm command for ``leader_patience`` steps it walks on its own.
 
 Motion is a small plan (a turn, then a drive) executed over steps, because the robot either
 rotates or drives in a step, never both. Followers may drive backwards rather than turn
@@ -47,8 +48,9 @@ class RobotLimits(NamedTuple):
     cohesion_radius: float
     pdc_step: float
     pdc_radius: float
+    pdc_clearance: float
     pdc_cohesion_gain: float
-    leader_leg: float
+    return_spread: float
     leader_patience: int
     uwb_patience: int
     radio_patience: int
@@ -101,8 +103,11 @@ def pdc_acceptance(qx, qy, px, py, nbr_xy, lo, hi, lim):
 
     A = min(1, rho(q) / rho(p) * exp(U(q) - U(p))): moves towards lower density are always
     taken, moves into crowds or away from the leader only sometimes, so the swarm spreads
-    evenly around its leader and does not get stuck in local minima.
+    evenly around its leader and does not get stuck in local minima. A proposal onto a known
+    neighbour (closer than ``pdc_clearance``) is never taken.
     """
+    if pdc_density(px, py, nbr_xy, lo, hi, lim.pdc_clearance) > 1:
+        return 0.0
     rho_q = pdc_density(qx, qy, nbr_xy, lo, hi, lim.pdc_radius)
     rho_p = pdc_density(px, py, nbr_xy, lo, hi, lim.pdc_radius)
     du = (cohesion_energy(qx, qy, lim.cohesion_radius, lim.pdc_cohesion_gain)
@@ -167,7 +172,9 @@ def _follower_move(seed, rid, t, i, qx, qy, phi, nbr_xy, lo, hi, state, lim):
     d = np.hypot(qx, qy)
     if d > lim.cohesion_radius:
         back = min(d - 0.5 * lim.cohesion_radius, 2.0 * lim.max_drive)
-        dx, dy = -qx / d * back, -qy / d * back
+        spread = lim.return_spread * (2.0 * uniform_at(seed, rid, t, _PDC, np.uint64(2)) - 1.0)
+        angle = np.arctan2(-qy, -qx) + spread
+        dx, dy = back * np.cos(angle), back * np.sin(angle)
     else:
         alpha = 2.0 * np.pi * uniform_at(seed, rid, t, _PDC, np.uint64(0))
         dx, dy = lim.pdc_step * np.cos(alpha), lim.pdc_step * np.sin(alpha)
@@ -206,7 +213,7 @@ def _cycle(ptr, ids, i, t, exclude):
 @nb.njit(cache=True)
 def robot_step(t, seeds, rids, ir, collided, uwb_target, uwb_range, uwb_bearing,
                uwb_rel_heading, alive, role, leader, radio_age, decision_heading,
-               decision_answers, cmd_age, nbr_ptr, nbr_xy, contact_ptr, contact_ids,
+               decision_leg, decision_answers, cmd_age, nbr_ptr, nbr_xy, contact_ptr, contact_ids,
                state, lim, out_kind, out_value, out_target, rep_mode, rep_ready, rep_q,
                rep_phi, rep_contact):
     """Decide every robot's command of step t and fill its report (see module docstring).
@@ -241,16 +248,18 @@ def robot_step(t, seeds, rids, ir, collided, uwb_target, uwb_range, uwb_bearing,
         idle = state.plan_turn[i] == 0.0 and state.plan_drive[i] == 0.0
         if mode == LEADER:
             rep_q[i, 0], rep_q[i, 1], rep_phi[i] = 0.0, 0.0, 0.0
-            if idle and state.ready_since[i] >= 0:
-                if decision_answers[i] >= state.ready_since[i] and cmd_age[i] >= 0:
-                    state.plan_turn[i] = wrap(decision_heading[i])
-                    state.plan_drive[i] = lim.leader_leg
-                    state.ready_since[i] = -1
-                elif t - state.ready_since[i] > lim.leader_patience:
+            if idle and state.ready_since[i] < 0:
+                state.ready_since[i] = t
+            elif idle:
+                agent_heard = 0 <= cmd_age[i] <= lim.leader_patience
+                if agent_heard and decision_answers[i] >= state.ready_since[i]:
+                    if decision_leg[i] > 0.0:
+                        state.plan_turn[i] = wrap(decision_heading[i])
+                        state.plan_drive[i] = decision_leg[i]
+                        state.ready_since[i] = -1
+                elif not agent_heard and t - state.ready_since[i] > lim.leader_patience:
                     _random_leg(seed, rid, t, state, i, lim)
                     state.ready_since[i] = -1
-            elif idle:
-                state.ready_since[i] = t
             rep_ready[i] = state.ready_since[i] >= 0
             out_target[i] = _cycle(contact_ptr, contact_ids, i, t, rid)
         elif mode == FOLLOWER:

@@ -19,18 +19,20 @@ class IndividualParams:
     """Shortest random-walk leg (m)."""
     walk_max: float = 0.50
     """Longest random-walk leg (m)."""
-    cohesion_radius: float = 0.45
+    cohesion_radius: float = 0.6
     """Followers farther than this from their leader walk back towards it (m)."""
     pdc_step: float = 0.10
     """Length of a PDC move proposal (m)."""
     pdc_radius: float = 0.20
     """Neighbours closer than this count for the local density rho (m)."""
+    pdc_clearance: float = 0.10
+    """A proposal this close to a known neighbour is rejected outright (m)."""
     pdc_cohesion_gain: float = 40.0
     """Cohesion energy U(x) = gain * max(0, |x| - cohesion_radius)^2 (1/m^2)."""
-    leader_leg: float = 0.20
-    """Distance a leader drives per heading decision (m)."""
+    return_spread: float = 0.8
+    """Followers walking back to the leader deviate up to this angle at random (rad)."""
     leader_patience: int = 12
-    """Steps a ready leader waits for its swarm agent before walking on its own."""
+    """Steps without any swarm command before a ready leader walks on its own."""
     uwb_patience: int = 20
     """Steps without a UWB fix to the leader before a follower explores alone."""
     radio_patience: int = 30
@@ -61,6 +63,14 @@ class SwarmParams:
     """Prediction error (m) at which motion agreement m falls to exp(-1)."""
     mobility_sectors: int = 8
     """Sectors around the leader over which the mobility score s_m is aggregated."""
+    gather_radius: float = 0.8
+    """Members within this distance of the leader count as gathered (m)."""
+    gather_fraction: float = 0.6
+    """The leader holds until this fraction of the located members is gathered."""
+    max_hold: int = 8
+    """The leader holds for the swarm to gather at most this many steps in a row."""
+    leader_leg: float = 0.20
+    """Distance the leader drives per heading decision (m)."""
 
 
 @dataclass(frozen=True)

@@ -11,8 +11,10 @@ frame that move with the leader and fade. From it, per angular sector theta_i:
 - R(i) = mu(i) * P_e(i): the final histogram (:func:`final_histogram`),
 
 and theta_selected is drawn among the sectors in R's upper quartile with probability
-proportional to R (:func:`select_heading`). The leader's previous heading is the leader's
-current heading, i.e. angle 0 in its own frame.
+proportional to R (:func:`select_heading`). The previous heading is the leader's current
+heading, i.e. angle 0 in its own frame. When the leader's last leg was blocked before half
+its length there was no previous motion to continue, and P_e is flat (k_e = 0): a dead end
+may be left the way the swarm came, which the von Mises term would otherwise forbid.
 
 The agent also turns its members' reports into the per-member measures of the mobility score
 (collisions c, motion agreement m, exploration contribution e; see :mod:`agents.mobility`)
@@ -45,6 +47,10 @@ class SwarmLimits(NamedTuple):
     score_smoothing: float
     motion_sigma: float
     mobility_sectors: int
+    gather_radius: float
+    gather_fraction: float
+    max_hold: int
+    leader_leg: float
     alpha: float
     beta: float
     gamma: float
@@ -61,6 +67,8 @@ class SwarmMemory(NamedTuple):
     hit_next: np.ndarray
     leader_stamp: np.ndarray
     answered: np.ndarray
+    holding: np.ndarray
+    leg_driven: np.ndarray
     prev_q: np.ndarray
     prev_phi: np.ndarray
     prev_stamp: np.ndarray
@@ -75,6 +83,7 @@ class SwarmMemory(NamedTuple):
         m = np.zeros((slots, n_robots))
         return SwarmMemory(z.copy(), z.copy(), z.copy(), np.zeros(slots, np.int64),
                            np.full(slots, -1, np.int64), np.full(slots, -1, np.int64),
+                           np.zeros(slots, np.int64), np.full(slots, np.inf),
                            np.zeros((slots, n_robots, 2)), m.copy(),
                            np.full((slots, n_robots), -1, np.int64), m.copy(),
                            np.ones((slots, n_robots)), m.copy())
@@ -88,6 +97,8 @@ class SwarmMemory(NamedTuple):
         self.hit_next[slot] = 0
         self.leader_stamp[slot] = -1
         self.answered[slot] = -1
+        self.holding[slot] = 0
+        self.leg_driven[slot] = np.inf
         self.prev_stamp[slot] = -1
 
 
@@ -179,11 +190,14 @@ def select_heading(r, theta, u):
 
 
 @nb.njit(cache=True)
-def vfh_heading(hx, hy, hw, lim, u):
-    """The whole VFH + fuzzy chain: memory -> D -> P_d, P_e -> R -> theta_selected."""
+def vfh_heading(hx, hy, hw, lim, u, k_e):
+    """The whole VFH + fuzzy chain: memory -> D -> P_d, P_e -> R -> theta_selected.
+
+    The previous heading is the leader's own (angle 0 in its frame).
+    """
     theta = sector_centres(lim.sectors)
     d = obstacle_histogram(hx, hy, hw, lim.sectors, lim.hit_range)
-    r = final_histogram(traversability(d), exploration_improvement(theta, 0.0, lim.k_e),
+    r = final_histogram(traversability(d), exploration_improvement(theta, 0.0, k_e),
                         lim.th, lim.k_c)
     return wrap(select_heading(r, theta, u))
 
@@ -249,17 +263,19 @@ def _update_member(mem, s, rid, stamp, qx, qy, phi, collided, okind, ovalue, lki
 
 
 @nb.njit(cache=True)
-def swarm_step(seed, swarm_ids, leaders, ptr, rid, stamp, ready, q, phi, ir, collided,
-               odom_kind, odom_value, mem, lim, out_heading, out_answers, out_sector,
-               out_score, out_sector_scores, out_mean_score):
+def swarm_step(seeds, swarm_ids, leaders, ptr, rid, rep_leader, stamp, ready, q, phi, ir,
+               collided, odom_kind, odom_value, mem, lim, out_heading, out_leg, out_answers,
+               out_sector, out_score, out_sector_scores, out_mean_score):
     """Advance S swarm agents by one step from their members' latest reports.
 
     Reports of slot s are rows ptr[s]:ptr[s+1] (in robot-id order) of the report arrays;
-    only fresh ones (stamp newer than what the slot has seen) change the memory.
-    ``out_answers[s]`` is the leader report stamp the heading answers, or -1 (no decision).
+    rows whose robot follows another leader (``rep_leader``) are in another frame and are
+    skipped, and only fresh ones (stamp newer than what the slot has seen) change the memory.
+    ``out_answers[s]`` is the leader report stamp the heading answers, or -1 (no decision);
+    ``out_leg[s]`` the distance to drive, 0 to hold until the swarm has gathered.
     """
     for s in range(leaders.shape[0]):
-        out_heading[s], out_answers[s] = 0.0, -1
+        out_heading[s], out_leg[s], out_answers[s] = 0.0, 0.0, -1
         lo, hi = ptr[s], ptr[s + 1]
         lead = -1
         for k in range(lo, hi):
@@ -269,10 +285,13 @@ def swarm_step(seed, swarm_ids, leaders, ptr, rid, stamp, ready, q, phi, ir, col
         if lead >= 0 and stamp[lead] > mem.leader_stamp[s]:
             lkind, lvalue = odom_kind[lead], odom_value[lead]
             _move_memory(mem, s, lkind, lvalue, lim)
+            if lkind == DRIVE and not collided[lead]:
+                mem.leg_driven[s] += abs(lvalue)
             mem.leader_stamp[s] = stamp[lead]
         for k in range(lo, hi):
             r = rid[k]
-            if stamp[k] <= mem.prev_stamp[s, r] or np.isnan(q[k, 0]):
+            if rep_leader[k] != leaders[s] or stamp[k] <= mem.prev_stamp[s, r] \
+                    or np.isnan(q[k, 0]):
                 continue
             hx, hy = np.cos(-phi[k]), np.sin(-phi[k])
             if not np.isnan(ir[k]):
@@ -284,19 +303,42 @@ def swarm_step(seed, swarm_ids, leaders, ptr, rid, stamp, ready, q, phi, ir, col
                 _remember_hit(mem, s, q[k, 0] + hx * reach, q[k, 1] + hy * reach)
             _update_member(mem, s, r, stamp[k], q[k, 0], q[k, 1], phi[k], collided[k],
                            odom_kind[k], odom_value[k], lkind, lvalue, k == lead, lim)
-        _sector_scores(mem, s, lo, hi, rid, q, lead, lim, out_sector, out_score,
+        _sector_scores(mem, s, lo, hi, rid, rep_leader, leaders[s], q, lead, lim, out_sector,
+                       out_score,
                        out_sector_scores, out_mean_score)
         if lead >= 0 and ready[lead] and stamp[lead] > mem.answered[s]:
-            u = uniform_at(np.uint64(seed), np.uint64(swarm_ids[s]), np.uint64(stamp[lead]),
+            u = uniform_at(np.uint64(seeds[s]), np.uint64(swarm_ids[s]), np.uint64(stamp[lead]),
                            _VFH, np.uint64(0))
-            out_heading[s] = vfh_heading(mem.hx[s], mem.hy[s], mem.hw[s], lim, u)
+            moved = mem.leg_driven[s] >= 0.5 * lim.leader_leg
+            out_heading[s] = vfh_heading(mem.hx[s], mem.hy[s], mem.hw[s], lim, u,
+                                         lim.k_e if moved else 0.0)
+            if mem.holding[s] >= lim.max_hold or gathered(lo, hi, rep_leader, leaders[s], q,
+                                                           lim):
+                out_leg[s] = lim.leader_leg
+                mem.holding[s] = 0
+                mem.leg_driven[s] = 0.0
+            else:
+                mem.holding[s] += 1
             out_answers[s] = stamp[lead]
             mem.answered[s] = stamp[lead]
 
 
 @nb.njit(cache=True)
-def _sector_scores(mem, s, lo, hi, rid, q, lead, lim, out_sector, out_score,
-                   out_sector_scores, out_mean_score):
+def gathered(lo, hi, rep_leader, leader, q, lim):
+    """Whether enough located members are near the leader for it to move on."""
+    located, near = 0, 0
+    for k in range(lo, hi):
+        if rep_leader[k] != leader or np.isnan(q[k, 0]):
+            continue
+        located += 1
+        if np.hypot(q[k, 0], q[k, 1]) <= lim.gather_radius:
+            near += 1
+    return located == 0 or near >= lim.gather_fraction * located
+
+
+@nb.njit(cache=True)
+def _sector_scores(mem, s, lo, hi, rid, rep_leader, leader, q, lead, lim, out_sector,
+                   out_score, out_sector_scores, out_mean_score):
     """Per-member s_m and its mean per mobility sector around the leader (eq. 1)."""
     n = lim.mobility_sectors
     c_sum, m_sum, e_sum = np.zeros(n), np.zeros(n), np.zeros(n)
@@ -310,7 +352,7 @@ def _sector_scores(mem, s, lo, hi, rid, q, lead, lim, out_sector, out_score,
         total += score
         members += 1
         out_sector[k] = -1
-        if k == lead or np.isnan(q[k, 0]):
+        if k == lead or rep_leader[k] != leader or np.isnan(q[k, 0]):
             continue
         sec = sector_of(np.arctan2(q[k, 1], q[k, 0]), n)
         out_sector[k] = sec

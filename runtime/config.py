@@ -1,0 +1,230 @@
+"""The run config: one TOML schema, validated, whose defaults reproduce Method A.
+
+Sections and their fields are the dataclasses of the levels (documented there):
+
+- ``[run]``: :class:`RunSection` (environment, robots, steps, seed, method, mode),
+- ``[robot]``: :class:`sim.world.RobotSpec`, ``[sensors]``: :class:`sim.world.SensorSpec`,
+- ``[individual]``, ``[swarm]``, ``[system]``: :mod:`agents.params`,
+- ``[[impairment]]``: rules of :mod:`runtime.impairment` (a list of tables),
+- ``[telemetry]``: :class:`TelemetrySection`,
+- ``[runtime]``: :class:`RuntimeSection` (distributed-mode timeouts).
+
+A method (``A``, ``B``, ``random``) is a preset applied before the file's own values, so a
+config can say ``method = "B"`` and still override any threshold. Unknown sections or keys,
+wrong types and out-of-range values are errors that name the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+from agents.params import IndividualParams, SwarmParams, SystemParams
+from sim.world import RobotSpec, SensorSpec
+
+METHODS = ("A", "B", "random")
+MODES = ("fast", "inproc", "distributed")
+
+
+class ConfigError(ValueError):
+    """A config value is missing, unknown, of the wrong type or out of range."""
+
+
+@dataclass(frozen=True)
+class RunSection:
+    """What to run."""
+
+    env: str = "A"
+    """Environment: A, B, C, cave:SEED, or a map file (.yaml ROS map_server, .png)."""
+    robots: int = 20
+    """Number of robots (the paper: 20)."""
+    steps: int = 1200
+    """Episode length T in steps (calibrated: Method A reaches ~50-60% in Environment A)."""
+    seed: int = 0
+    """Seed of every random draw of the run."""
+    method: str = "A"
+    """A (one swarm), B (+ branch/merge) or random (every robot walks alone)."""
+    mode: str = "fast"
+    """fast (batched arrays), inproc (roles over an in-memory bus) or distributed."""
+
+
+@dataclass(frozen=True)
+class TelemetrySection:
+    """Where telemetry goes."""
+
+    rerun: str = "save"
+    """save (run.rrd in the out dir), spawn, connect, web or off."""
+    url: str = ""
+    """Viewer URL for rerun = connect."""
+    decimation: int = 1
+    """Log every k-th step."""
+
+
+@dataclass(frozen=True)
+class RuntimeSection:
+    """Distributed-mode timing (wall-clock timeouts exist only for real faults)."""
+
+    step_timeout: float = 5.0
+    """Seconds to wait for an expected message before counting it lost."""
+    ready_timeout: float = 60.0
+    """Seconds to wait for every process to be ready."""
+    restart_crashed: bool = False
+    """Restart a role process that died."""
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """A whole run config."""
+
+    run: RunSection = RunSection()
+    robot: RobotSpec = RobotSpec()
+    sensors: SensorSpec = SensorSpec()
+    individual: IndividualParams = IndividualParams()
+    swarm: SwarmParams = SwarmParams()
+    system: SystemParams = SystemParams()
+    telemetry: TelemetrySection = TelemetrySection()
+    runtime: RuntimeSection = RuntimeSection()
+    impairment: tuple[dict, ...] = field(default_factory=tuple)
+
+    @property
+    def formation(self) -> bool:
+        """Whether robots are deployed as a swarm (false for the random-walk reference)."""
+        return self.run.method != "random"
+
+    def to_dict(self) -> dict[str, Any]:
+        """The config as TOML-shaped plain data (round-trips through :func:`from_dict`)."""
+        out: dict[str, Any] = {f.name: dataclasses.asdict(getattr(self, f.name))
+                               for f in fields(self) if f.name != "impairment"}
+        out["impairment"] = [dict(r) for r in self.impairment]
+        return out
+
+
+_SECTIONS = {f.name: f for f in fields(RunConfig)}
+
+# Bounds per (section, key): inclusive (lo, hi); None = unbounded on that side.
+_BOUNDS: dict[tuple[str, str], tuple[float | None, float | None]] = {
+    ("run", "robots"): (1, 500), ("run", "steps"): (1, 10_000_000), ("run", "seed"): (0, 2**63),
+    ("robot", "radius"): (0.005, 1.0), ("robot", "max_speed"): (0.0, 10.0),
+    ("robot", "max_turn_rate"): (0.0, 100.0), ("robot", "dt"): (1e-3, 10.0),
+    ("robot", "slip"): (0.0, 1.0),
+    ("sensors", "ir_range"): (0.0, 5.0), ("sensors", "ir_noise"): (0.0, 1.0),
+    ("sensors", "uwb_range"): (0.0, 1000.0), ("sensors", "uwb_noise"): (0.0, 10.0),
+    ("sensors", "uwb_bearing_noise"): (0.0, math.pi),
+    ("swarm", "sectors"): (4, 360), ("swarm", "th"): (0.0, 1.0), ("swarm", "k_e"): (0.0, 100.0),
+    ("swarm", "k_c"): (0.0, 100.0), ("swarm", "decay"): (0.0, 1.0),
+    ("swarm", "memory"): (1, 4096), ("swarm", "mobility_sectors"): (4, 64),
+    ("swarm", "score_smoothing"): (0.0, 1.0), ("swarm", "motion_sigma"): (1e-4, 10.0),
+    ("system", "th_b"): (2, 10_000), ("system", "th_i"): (0, 10_000),
+    ("system", "decision_period"): (1, 100_000), ("telemetry", "decimation"): (1, 100_000),
+    ("runtime", "step_timeout"): (0.01, 3600.0), ("runtime", "ready_timeout"): (0.1, 3600.0),
+}
+_CHOICES = {("run", "method"): METHODS, ("run", "mode"): MODES,
+            ("telemetry", "rerun"): ("save", "spawn", "connect", "web", "off")}
+
+METHOD_PRESETS: dict[str, dict[str, dict[str, Any]]] = {
+    "A": {"system": {"branching": False}},
+    "B": {"system": {"branching": True}},
+    "random": {"system": {"branching": False}},
+}
+
+
+def _check_value(section: str, key: str, value: Any, default: Any) -> Any:
+    where = f"[{section}] {key}"
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where} must be true or false, got {value!r}")
+    elif isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where} must be an integer, got {value!r}")
+    elif isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{where} must be a number, got {value!r}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise ConfigError(f"{where} must be finite, got {value!r}")
+    elif isinstance(default, str) and not isinstance(value, str):
+        raise ConfigError(f"{where} must be a string, got {value!r}")
+    lo, hi = _BOUNDS.get((section, key), (None, None))
+    if lo is not None and value < lo or hi is not None and value > hi:
+        raise ConfigError(f"{where} = {value!r} is out of range [{lo}, {hi}]")
+    choices = _CHOICES.get((section, key))
+    if choices and value not in choices:
+        raise ConfigError(f"{where} = {value!r}: expected one of {', '.join(choices)}")
+    return value
+
+
+def _section(name: str, current: Any, values: Any) -> Any:
+    if not isinstance(values, dict):
+        raise ConfigError(f"[{name}] must be a table, got {values!r}")
+    known = {f.name: f for f in fields(current)}
+    changes = {}
+    for key, value in values.items():
+        if key not in known:
+            raise ConfigError(f"unknown key {key!r} in [{name}]; known: {', '.join(known)}")
+        changes[key] = _check_value(name, key, value, getattr(current, key))
+    return replace(current, **changes)
+
+
+def from_dict(data: dict[str, Any], base: RunConfig | None = None) -> RunConfig:
+    """Build and validate a config from TOML-shaped data (method preset first)."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"a config must be a table, got {type(data).__name__}")
+    for name in data:
+        if name not in _SECTIONS:
+            raise ConfigError(f"unknown section [{name}]; known: {', '.join(_SECTIONS)}")
+    cfg = base or RunConfig()
+    run = _section("run", cfg.run, data.get("run", {}))
+    for name, values in METHOD_PRESETS[run.method].items():
+        cfg = replace(cfg, **{name: _section(name, getattr(cfg, name), values)})
+    cfg = replace(cfg, run=run)
+    for name in _SECTIONS:
+        if name in ("run", "impairment") or name not in data:
+            continue
+        cfg = replace(cfg, **{name: _section(name, getattr(cfg, name), data[name])})
+    if "impairment" in data:
+        cfg = replace(cfg, impairment=_impairment(data["impairment"]))
+    if cfg.system.th_i >= cfg.system.th_b:
+        raise ConfigError(f"[system] th_i = {cfg.system.th_i} must be below th_b = "
+                          f"{cfg.system.th_b}")
+    if cfg.individual.walk_min > cfg.individual.walk_max:
+        raise ConfigError("[individual] walk_min must not exceed walk_max")
+    return cfg
+
+
+def _impairment(rules: Any) -> tuple[dict, ...]:
+    from runtime.impairment import validate_rules
+
+    if not isinstance(rules, list):
+        raise ConfigError(f"[[impairment]] must be a list of tables, got {rules!r}")
+    try:
+        validate_rules(rules)
+    except ValueError as err:
+        raise ConfigError(f"[[impairment]]: {err}") from err
+    return tuple(dict(r) for r in rules)
+
+
+def load(path: str | Path | None = None, overrides: dict[str, dict[str, Any]] | None = None
+         ) -> RunConfig:
+    """Load a TOML config file (or the defaults) and apply command-line overrides."""
+    data: dict[str, Any] = {}
+    if path is not None:
+        p = Path(path)
+        try:
+            data = tomllib.loads(p.read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"config file {p} does not exist") from None
+        except (OSError, UnicodeDecodeError) as err:
+            raise ConfigError(f"config file {p} cannot be read: {err}") from None
+        except tomllib.TOMLDecodeError as err:
+            raise ConfigError(f"config file {p} is not valid TOML: {err}") from None
+    for section, values in (overrides or {}).items():
+        data.setdefault(section, {}).update(values)
+    try:
+        return from_dict(data)
+    except ConfigError as err:
+        where = f"{path}: " if path is not None else ""
+        raise ConfigError(f"{where}{err}") from None
