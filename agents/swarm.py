@@ -263,102 +263,105 @@ def _update_member(mem, s, rid, stamp, qx, qy, phi, collided, okind, ovalue, lki
 
 
 @nb.njit(cache=True)
-def swarm_step(seeds, swarm_ids, leaders, ptr, rid, rep_leader, stamp, ready, q, phi, ir,
-               collided, odom_kind, odom_value, mem, lim, out_heading, out_leg, out_answers,
-               out_sector, out_score, out_sector_scores, out_mean_score):
+def swarm_step(seeds, swarm_ids, leaders, slots, ptr, idx, rid, rep_leader, stamp, ready, q,
+               phi, ir, collided, odom_kind, odom_value, mem, lim, out_heading, out_leg,
+               out_answers, out_sector, out_score, out_sector_scores, out_mean_score):
     """Advance S swarm agents by one step from their members' latest reports.
 
-    Reports of slot s are rows ptr[s]:ptr[s+1] (in robot-id order) of the report arrays;
-    rows whose robot follows another leader (``rep_leader``) are in another frame and are
-    skipped, and only fresh ones (stamp newer than what the slot has seen) change the memory.
-    ``out_answers[s]`` is the leader report stamp the heading answers, or -1 (no decision);
-    ``out_leg[s]`` the distance to drive, 0 to hold until the swarm has gathered.
+    Swarm s keeps its memory in slot ``slots[s]``; its members' reports are the report-array
+    rows ``idx[ptr[s]:ptr[s+1]]`` (in robot-id order). Rows whose robot follows another
+    leader (``rep_leader``) are in another frame and are skipped, and only fresh reports
+    (newer than what the slot has seen) change the memory. ``out_answers[s]`` is the leader
+    report stamp the heading answers, or -1 (no decision); ``out_leg[s]`` the distance to
+    drive, 0 to hold until the swarm has gathered. Per-member outputs align with ``idx``.
     """
     for s in range(leaders.shape[0]):
         out_heading[s], out_leg[s], out_answers[s] = 0.0, 0.0, -1
+        m = slots[s]
         lo, hi = ptr[s], ptr[s + 1]
         lead = -1
         for k in range(lo, hi):
-            if rid[k] == leaders[s]:
-                lead = k
+            if rid[idx[k]] == leaders[s]:
+                lead = idx[k]
         lkind, lvalue = IDLE, 0.0
-        if lead >= 0 and stamp[lead] > mem.leader_stamp[s]:
+        if lead >= 0 and stamp[lead] > mem.leader_stamp[m]:
             lkind, lvalue = odom_kind[lead], odom_value[lead]
-            _move_memory(mem, s, lkind, lvalue, lim)
+            _move_memory(mem, m, lkind, lvalue, lim)
             if lkind == DRIVE and not collided[lead]:
-                mem.leg_driven[s] += abs(lvalue)
-            mem.leader_stamp[s] = stamp[lead]
+                mem.leg_driven[m] += abs(lvalue)
+            mem.leader_stamp[m] = stamp[lead]
         for k in range(lo, hi):
-            r = rid[k]
-            if rep_leader[k] != leaders[s] or stamp[k] <= mem.prev_stamp[s, r] \
-                    or np.isnan(q[k, 0]):
+            j = idx[k]
+            r = rid[j]
+            if rep_leader[j] != leaders[s] or stamp[j] <= mem.prev_stamp[m, r] \
+                    or np.isnan(q[j, 0]):
                 continue
-            hx, hy = np.cos(-phi[k]), np.sin(-phi[k])
-            if not np.isnan(ir[k]):
-                reach = lim.radius + ir[k]
-                _remember_hit(mem, s, q[k, 0] + hx * reach, q[k, 1] + hy * reach)
-            if collided[k]:
-                sign = 1.0 if odom_value[k] >= 0.0 else -1.0
+            hx, hy = np.cos(-phi[j]), np.sin(-phi[j])
+            if not np.isnan(ir[j]):
+                reach = lim.radius + ir[j]
+                _remember_hit(mem, m, q[j, 0] + hx * reach, q[j, 1] + hy * reach)
+            if collided[j]:
+                sign = 1.0 if odom_value[j] >= 0.0 else -1.0
                 reach = sign * (lim.radius + 0.01)
-                _remember_hit(mem, s, q[k, 0] + hx * reach, q[k, 1] + hy * reach)
-            _update_member(mem, s, r, stamp[k], q[k, 0], q[k, 1], phi[k], collided[k],
-                           odom_kind[k], odom_value[k], lkind, lvalue, k == lead, lim)
-        _sector_scores(mem, s, lo, hi, rid, rep_leader, leaders[s], q, lead, lim, out_sector,
-                       out_score,
-                       out_sector_scores, out_mean_score)
-        if lead >= 0 and ready[lead] and stamp[lead] > mem.answered[s]:
+                _remember_hit(mem, m, q[j, 0] + hx * reach, q[j, 1] + hy * reach)
+            _update_member(mem, m, r, stamp[j], q[j, 0], q[j, 1], phi[j], collided[j],
+                           odom_kind[j], odom_value[j], lkind, lvalue, j == lead, lim)
+        _sector_scores(mem, m, s, lo, hi, idx, rid, rep_leader, leaders[s], q, lead, lim,
+                       out_sector, out_score, out_sector_scores, out_mean_score)
+        if lead >= 0 and ready[lead] and stamp[lead] > mem.answered[m]:
             u = uniform_at(np.uint64(seeds[s]), np.uint64(swarm_ids[s]), np.uint64(stamp[lead]),
                            _VFH, np.uint64(0))
-            moved = mem.leg_driven[s] >= 0.5 * lim.leader_leg
-            out_heading[s] = vfh_heading(mem.hx[s], mem.hy[s], mem.hw[s], lim, u,
+            moved = mem.leg_driven[m] >= 0.5 * lim.leader_leg
+            out_heading[s] = vfh_heading(mem.hx[m], mem.hy[m], mem.hw[m], lim, u,
                                          lim.k_e if moved else 0.0)
-            if mem.holding[s] >= lim.max_hold or gathered(lo, hi, rep_leader, leaders[s], q,
-                                                           lim):
+            if mem.holding[m] >= lim.max_hold or gathered(lo, hi, idx, rep_leader, leaders[s],
+                                                           q, lim):
                 out_leg[s] = lim.leader_leg
-                mem.holding[s] = 0
-                mem.leg_driven[s] = 0.0
+                mem.holding[m] = 0
+                mem.leg_driven[m] = 0.0
             else:
-                mem.holding[s] += 1
+                mem.holding[m] += 1
             out_answers[s] = stamp[lead]
-            mem.answered[s] = stamp[lead]
 
 
 @nb.njit(cache=True)
-def gathered(lo, hi, rep_leader, leader, q, lim):
+def gathered(lo, hi, idx, rep_leader, leader, q, lim):
     """Whether enough located members are near the leader for it to move on."""
     located, near = 0, 0
     for k in range(lo, hi):
-        if rep_leader[k] != leader or np.isnan(q[k, 0]):
+        j = idx[k]
+        if rep_leader[j] != leader or np.isnan(q[j, 0]):
             continue
         located += 1
-        if np.hypot(q[k, 0], q[k, 1]) <= lim.gather_radius:
+        if np.hypot(q[j, 0], q[j, 1]) <= lim.gather_radius:
             near += 1
     return located == 0 or near >= lim.gather_fraction * located
 
 
 @nb.njit(cache=True)
-def _sector_scores(mem, s, lo, hi, rid, rep_leader, leader, q, lead, lim, out_sector,
-                   out_score, out_sector_scores, out_mean_score):
+def _sector_scores(mem, m, s, lo, hi, idx, rid, rep_leader, leader, q, lead, lim,
+                   out_sector, out_score, out_sector_scores, out_mean_score):
     """Per-member s_m and its mean per mobility sector around the leader (eq. 1)."""
     n = lim.mobility_sectors
     c_sum, m_sum, e_sum = np.zeros(n), np.zeros(n), np.zeros(n)
     count = np.zeros(n)
     total, members = 0.0, 0
     for k in range(lo, hi):
-        r = rid[k]
-        score = mobility_score(mem.ema_c[s, r], mem.ema_m[s, r], mem.ema_e[s, r],
+        j = idx[k]
+        r = rid[j]
+        score = mobility_score(mem.ema_c[m, r], mem.ema_m[m, r], mem.ema_e[m, r],
                                lim.alpha, lim.beta, lim.gamma)
         out_score[k] = score
         total += score
         members += 1
         out_sector[k] = -1
-        if k == lead or rep_leader[k] != leader or np.isnan(q[k, 0]):
+        if j == lead or rep_leader[j] != leader or np.isnan(q[j, 0]):
             continue
-        sec = sector_of(np.arctan2(q[k, 1], q[k, 0]), n)
+        sec = sector_of(np.arctan2(q[j, 1], q[j, 0]), n)
         out_sector[k] = sec
-        c_sum[sec] += mem.ema_c[s, r]
-        m_sum[sec] += mem.ema_m[s, r]
-        e_sum[sec] += mem.ema_e[s, r]
+        c_sum[sec] += mem.ema_c[m, r]
+        m_sum[sec] += mem.ema_m[m, r]
+        e_sum[sec] += mem.ema_e[m, r]
         count[sec] += 1.0
     for j in range(n):
         out_sector_scores[s, j] = np.nan

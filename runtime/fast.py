@@ -85,6 +85,24 @@ class SwarmOutputs:
                             np.zeros((0, 2)))
 
 
+_KEY = 1 << 32
+"""Output rows are keyed by world * _KEY + swarm id."""
+
+
+@dataclass
+class Binding:
+    """Which swarm agent slot serves which swarm, from the plans the agents see."""
+
+    slots: np.ndarray
+    swarm_ids: np.ndarray
+    leaders: np.ndarray
+    seeds: np.ndarray
+    keys: np.ndarray
+    ptr: np.ndarray
+    rows: np.ndarray
+    member_leader: np.ndarray
+
+
 class FastRunner:
     """W episodes of one config on one map, with seeds ``seeds`` (one per world)."""
 
@@ -100,27 +118,33 @@ class FastRunner:
         self.slim = swarm_limits(cfg.robot, cfg.swarm, cfg.system)
         self.state = RobotState.new(w * n)
         self.rids = np.tile(np.arange(n), w)
+        self.robot_world = np.repeat(np.arange(w), n)
         self.robot_seeds = np.repeat(self.seeds, n)
         self.systems = [SystemAgent.start(cfg.system, n, cfg.swarm.mobility_sectors,
                                           cfg.formation) for _ in range(w)]
-        self.contacts = [Contacts.new(n) for _ in range(w)]
+        self.contacts = Contacts(np.zeros((w, n), np.int64), np.full((w, n, n), -1, np.int64),
+                                 np.full((w, n, n), np.inf))
+        self.world_contacts = [Contacts(self.contacts.heard[i], self.contacts.stamp[i],
+                                        self.contacts.range[i]) for i in range(w)]
         self.memory = SwarmMemory.new(w * n, n, cfg.swarm.memory)
         self.slot_of: list[dict[int, int]] = [{} for _ in range(w)]
         self.reports = Reports.new(w * n)
+        self._spare = Reports.new(w * n)
         self.outputs = SwarmOutputs.empty(cfg.swarm.mobility_sectors)
+        self.output_keys = np.zeros(0, np.int64)
         self.plans = [s.plan() for s in self.systems]
+        self._on_new_plans()
         self.plan_stamp = -1
-        self._beliefs_from_plans()
         self.t = 0
         self.records = [EpisodeRecord(grid.name, cfg.run.method, "fast", int(s), n,
                                       grid.n_explorable) for s in seeds]
         self.record = record
         self._snapshot()
 
-    # -- views ----------------------------------------------------------------------------
+    # -- views of the plans ---------------------------------------------------------------
 
-    def _beliefs_from_plans(self) -> None:
-        """Each robot's swarm, leader and role, and the leaders it ranges, from the plans."""
+    def _on_new_plans(self) -> None:
+        """Beliefs of the robots and binding of the swarm agents, from the current plans."""
         m = self.world.n_worlds * self.n
         self.belief_swarm = np.full(m, -1, np.int64)
         self.belief_leader = np.full(m, -1, np.int64)
@@ -137,82 +161,11 @@ class FastRunner:
             leaders = np.array([e["leader"] for e in plan], dtype=np.int64)
             leader_lists.extend([leaders] * self.n)
         self.contact_ptr, self.contact_ids = csr(leader_lists)
+        self.belief_key = np.where(self.belief_swarm >= 0,
+                                   self.robot_world * _KEY + self.belief_swarm, -1)
+        self.binding = self._bind_agents()
 
-    def _robot_slots(self) -> np.ndarray:
-        """For each robot, the output row of its believed swarm's last command, or -1."""
-        slot_row = np.full(self.world.n_worlds * self.n, -1, np.int64)
-        out = self.outputs
-        if len(out.slots):
-            slot_row[out.slots] = np.arange(len(out.slots))
-        key = np.where(self.belief_swarm >= 0, self._slot_key(), -1)
-        return np.where(key >= 0, slot_row[np.maximum(key, 0)], -1)
-
-    def _slot_key(self) -> np.ndarray:
-        keys = np.full(len(self.belief_swarm), -1, np.int64)
-        for w in range(self.world.n_worlds):
-            base = w * self.n
-            for sid, slot in self.slot_of[w].items():
-                sel = self.belief_swarm[base : base + self.n] == sid
-                keys[base : base + self.n][sel] = slot
-        return keys
-
-    # -- stepping -------------------------------------------------------------------------
-
-    def step(self) -> None:
-        """One lockstep step of every role of every world."""
-        t = self.t
-        cmd, reports = self._robots(t)
-        outputs = self._swarm_agents(t)
-        plans_changed = self._system_agents(t)
-        self.world.step(cmd[0].reshape(-1, self.n), cmd[1].reshape(-1, self.n),
-                        cmd[2].reshape(-1, self.n))
-        self.reports, self.outputs = reports, outputs
-        if plans_changed:
-            self.plans = [s.plan() for s in self.systems]
-            self._beliefs_from_plans()
-        self.plan_stamp = t
-        self.t = t + 1
-        self._snapshot()
-
-    def _robots(self, t: int):
-        obs = self.world.last_obs
-        m = self.world.n_worlds * self.n
-        out = self.outputs
-        row = self._robot_slots()
-        has = row >= 0
-        r = np.maximum(row, 0)
-        heading = np.where(has, out.heading[r] if len(out.heading) else 0.0, 0.0)
-        leg = np.where(has, out.leg[r] if len(out.leg) else 0.0, 0.0)
-        answers = np.where(has, out.answers[r] if len(out.answers) else -1, -1)
-        cmd_age = np.where(has, 1, -1)
-        nbr_ptr, nbr_xy = neighbour_lists(self.rids, row, out.broadcast_ptr, out.broadcast_ids,
-                                          out.broadcast_xy)
-        radio_age = np.full(m, t - self.plan_stamp, np.int64)
-        kind = np.empty(m, np.int64)
-        value = np.empty(m)
-        target = np.empty(m, np.int64)
-        rep = Reports.new(m)
-        rep.stamp[:] = np.where(obs.alive.ravel(), t, self.reports.stamp)
-        robot_step(t, self.robot_seeds, self.rids, obs.ir.ravel(), obs.collided.ravel(),
-                   obs.uwb_target.ravel(), obs.uwb_range.ravel(), obs.uwb_bearing.ravel(),
-                   obs.uwb_rel_heading.ravel(), obs.alive.ravel(), self.belief_role,
-                   self.belief_leader, radio_age, heading, leg, answers, cmd_age, nbr_ptr, nbr_xy,
-                   self.contact_ptr, self.contact_ids, self.state, self.rlim, kind, value,
-                   target, rep.mode, rep.ready, rep.q, rep.phi, rep.contact)
-        rep.swarm[:] = self.belief_swarm
-        rep.leader[:] = self.belief_leader
-        rep.ir[:] = obs.ir.ravel()
-        rep.collided[:] = obs.collided.ravel()
-        rep.odom_kind[:] = obs.odom_kind.ravel()
-        rep.odom_value[:] = obs.odom_value.ravel()
-        dead = ~obs.alive.ravel()
-        if dead.any():
-            for f in ("swarm", "leader", "mode", "ready", "q", "phi", "ir", "collided",
-                      "odom_kind", "odom_value", "contact"):
-                getattr(rep, f)[dead] = getattr(self.reports, f)[dead]
-        return (kind, value, target), rep
-
-    def _bind_agents(self) -> tuple[list[int], list[int], list[int], list[np.ndarray]]:
+    def _bind_agents(self) -> Binding:
         """Bind a swarm agent slot to every swarm of the plans, release the others."""
         slots, sids, leaders, rows = [], [], [], []
         for w, plan in enumerate(self.plans):
@@ -232,66 +185,131 @@ class FastRunner:
                 sids.append(sid)
                 leaders.append(e["leader"])
                 rows.append(w * self.n + np.asarray(e["members"], dtype=np.int64))
-        return slots, sids, leaders, rows
-
-    def _swarm_agents(self, t: int) -> SwarmOutputs:
-        slots, sids, leaders, rows = self._bind_agents()
-        ns = len(slots)
         ptr, idx = csr(rows)
-        rep = self.reports
         slot_arr = np.asarray(slots, dtype=np.int64)
-        mem = SwarmMemory(*(a[slot_arr] for a in self.memory))
-        k = self.cfg.swarm.mobility_sectors
-        heading, leg, answers = np.zeros(ns), np.zeros(ns), np.full(ns, -1, np.int64)
-        sector, score = np.full(len(idx), -1, np.int64), np.zeros(len(idx))
-        sector_scores, mean_score = np.zeros((ns, k)), np.zeros(ns)
         sid_arr = np.asarray(sids, dtype=np.int64)
         lead_arr = np.asarray(leaders, dtype=np.int64)
-        swarm_step(self.seeds[slot_arr // self.n] if ns else np.zeros(0, np.int64), sid_arr,
-                   lead_arr, ptr, self.rids[idx], rep.leader[idx], rep.stamp[idx],
-                   rep.ready[idx], rep.q[idx], rep.phi[idx], rep.ir[idx], rep.collided[idx],
-                   rep.odom_kind[idx], rep.odom_value[idx], mem, self.slim, heading, leg, answers,
-                   sector, score, sector_scores, mean_score)
-        for full, part in zip(self.memory, mem, strict=True):
-            full[slot_arr] = part
-        valid = (rep.leader[idx] == np.repeat(lead_arr, np.diff(ptr))) & ~np.isnan(rep.q[idx, 0])
-        segment = np.repeat(np.arange(ns), np.diff(ptr))
-        counts = np.bincount(segment[valid], minlength=ns)
+        world = slot_arr // self.n
+        return Binding(slot_arr, sid_arr, lead_arr, self.seeds[world], world * _KEY + sid_arr,
+                       ptr, idx, np.repeat(lead_arr, np.diff(ptr)))
+
+    def _robot_rows(self) -> np.ndarray:
+        """For each robot, the row of its believed swarm in the last outputs, or -1."""
+        keys = self.output_keys
+        if not len(keys):
+            return np.full(len(self.belief_key), -1, np.int64)
+        pos = np.minimum(np.searchsorted(keys, self.belief_key), len(keys) - 1)
+        return np.where(keys[pos] == self.belief_key, pos, -1)
+
+    # -- stepping -------------------------------------------------------------------------
+
+    def step(self) -> None:
+        """One lockstep step of every role of every world."""
+        t = self.t
+        cmd, reports = self._robots(t)
+        outputs = self._swarm_agents()
+        plans_changed = self._system_agents(t)
+        shape = (self.world.n_worlds, self.n)
+        self.world.step(cmd[0].reshape(shape), cmd[1].reshape(shape), cmd[2].reshape(shape))
+        self._spare, self.reports = self.reports, reports
+        self.outputs, self.output_keys = outputs, self.binding.keys
+        if plans_changed:
+            self.plans = [s.plan() for s in self.systems]
+            self._on_new_plans()
+        self.plan_stamp = t
+        self.t = t + 1
+        self._snapshot()
+
+    def _robots(self, t: int):
+        obs = self.world.last_obs
+        out = self.outputs
+        row = self._robot_rows()
+        has = row >= 0
+        r = np.maximum(row, 0)
+        if len(out.heading):
+            heading, leg, answers = out.heading[r], out.leg[r], np.where(has, out.answers[r], -1)
+        else:
+            heading, leg, answers = np.zeros(len(row)), np.zeros(len(row)), np.full(len(row), -1)
+        cmd_age = np.where(has, 1, -1)
+        nbr_ptr, nbr_xy = neighbour_lists(self.rids, row, out.broadcast_ptr, out.broadcast_ids,
+                                          out.broadcast_xy)
+        m = len(row)
+        radio_age = np.full(m, t - self.plan_stamp, np.int64)
+        kind, value, target = np.empty(m, np.int64), np.empty(m), np.empty(m, np.int64)
+        alive = obs.alive.ravel()
+        rep = self._spare
+        rep.stamp[:] = np.where(alive, t, self.reports.stamp)
+        robot_step(t, self.robot_seeds, self.rids, obs.ir.ravel(), obs.collided.ravel(),
+                   obs.uwb_target.ravel(), obs.uwb_range.ravel(), obs.uwb_bearing.ravel(),
+                   obs.uwb_rel_heading.ravel(), alive, self.belief_role, self.belief_leader,
+                   radio_age, heading, leg, answers, cmd_age, nbr_ptr, nbr_xy,
+                   self.contact_ptr, self.contact_ids, self.state, self.rlim, kind, value,
+                   target, rep.mode, rep.ready, rep.q, rep.phi, rep.contact)
+        rep.swarm[:] = self.belief_swarm
+        rep.leader[:] = self.belief_leader
+        rep.ir[:] = obs.ir.ravel()
+        rep.collided[:] = obs.collided.ravel()
+        rep.odom_kind[:] = obs.odom_kind.ravel()
+        rep.odom_value[:] = obs.odom_value.ravel()
+        if not alive.all():
+            dead = ~alive
+            for f in ("swarm", "leader", "mode", "ready", "q", "phi", "ir", "collided",
+                      "odom_kind", "odom_value", "contact"):
+                getattr(rep, f)[dead] = getattr(self.reports, f)[dead]
+        return (kind, value, target), rep
+
+    def _swarm_agents(self) -> SwarmOutputs:
+        b = self.binding
+        ns = len(b.slots)
+        rep = self.reports
+        k = self.cfg.swarm.mobility_sectors
+        heading, leg, answers = np.zeros(ns), np.zeros(ns), np.full(ns, -1, np.int64)
+        sector, score = np.full(len(b.rows), -1, np.int64), np.zeros(len(b.rows))
+        sector_scores, mean_score = np.zeros((ns, k)), np.zeros(ns)
+        swarm_step(b.seeds, b.swarm_ids, b.leaders, b.slots, b.ptr, b.rows, self.rids,
+                   rep.leader, rep.stamp, rep.ready, rep.q, rep.phi, rep.ir, rep.collided,
+                   rep.odom_kind, rep.odom_value, self.memory, self.slim, heading, leg,
+                   answers, sector, score, sector_scores, mean_score)
+        q = rep.q[b.rows]
+        valid = (rep.leader[b.rows] == b.member_leader) & ~np.isnan(q[:, 0])
+        segment = np.repeat(np.arange(ns), np.diff(b.ptr))
         bptr = np.zeros(ns + 1, np.int64)
-        bptr[1:] = np.cumsum(counts)
-        return SwarmOutputs(slot_arr, sid_arr, lead_arr, heading, leg, answers, ptr, idx, sector,
-                            score, sector_scores, mean_score, bptr, self.rids[idx][valid],
-                            rep.q[idx][valid])
+        bptr[1:] = np.cumsum(np.bincount(segment[valid], minlength=ns))
+        return SwarmOutputs(b.slots, b.swarm_ids, b.leaders, heading, leg, answers, b.ptr,
+                            b.rows, sector, score, sector_scores, mean_score, bptr,
+                            self.rids[b.rows][valid], q[valid])
 
     def _system_agents(self, t: int) -> bool:
-        """Fold the reports of t-1 into each system agent and let it decide at step t."""
-        rep = self.reports
-        fresh = rep.stamp == t - 1
+        """Fold the reports of t-1 into the system agents and let them decide at step t."""
+        self._record_contacts(t - 1)
+        if t == 0 or t % self.cfg.system.decision_period:
+            return False
         changed = False
-        period = self.cfg.system.decision_period
-        for w, (agent, contacts) in enumerate(zip(self.systems, self.contacts, strict=True)):
-            sl = slice(w * self.n, (w + 1) * self.n)
-            f = fresh[sl]
-            if f.any():
-                contacts.record(self.rids[sl][f], rep.stamp[sl][f],
-                                np.nan_to_num(rep.contact[sl, 0][f], nan=-1).astype(np.int64),
-                                rep.contact[sl, 1][f])
-            if t == 0 or t % period:
-                continue
-            events = agent.step(t, contacts, self._stats_of_world(w))
-            if events:
-                changed = True
-                for rec_event in events:
-                    self.records[w].events.append(rec_event.as_dict())
+        for w, agent in enumerate(self.systems):
+            events = agent.step(t, self.world_contacts[w], self._stats_of_world(w))
+            changed |= bool(events)
+            self.records[w].events.extend(e.as_dict() for e in events)
         return changed
+
+    def _record_contacts(self, stamp: int) -> None:
+        """Contacts.record for every world at once (reports stamped ``stamp`` only)."""
+        rep = self.reports
+        fresh = np.flatnonzero(rep.stamp == stamp)
+        if not len(fresh):
+            return
+        n = self.n
+        self.contacts.heard.reshape(-1)[fresh] = stamp
+        target = np.nan_to_num(rep.contact[fresh, 0], nan=-1).astype(np.int64)
+        ok = target >= 0
+        cell = fresh[ok] * n + target[ok]
+        self.contacts.stamp.reshape(-1)[cell] = stamp
+        self.contacts.range.reshape(-1)[cell] = rep.contact[fresh[ok], 1]
 
     def _stats_of_world(self, w: int) -> dict[int, SwarmStats]:
         """The statistics the swarm agents of world w published at t-1."""
         out = self.outputs
         stats = {}
-        for j, slot in enumerate(out.slots.tolist()):
-            if slot // self.n != w:
-                continue
+        for j in np.flatnonzero(out.slots // self.n == w).tolist():
             lo, hi = out.ptr[j], out.ptr[j + 1]
             stats[int(out.swarm_ids[j])] = SwarmStats(
                 stamp=self.t - 1, members=self.rids[out.rows[lo:hi]],
@@ -304,8 +322,8 @@ class FastRunner:
     def _snapshot(self) -> None:
         counts = self.world.explored_counts()
         for w, rec in enumerate(self.records):
-            sl = slice(w * self.n, (w + 1) * self.n)
             if self.record:
+                sl = slice(w * self.n, (w + 1) * self.n)
                 rec.snapshot(counts[w], self.world.pos[w], self.belief_swarm[sl],
                              self.belief_role[sl] == LEADER)
             else:

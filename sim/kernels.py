@@ -63,9 +63,45 @@ def occupied_at(occupied, res, x, y):
 
 
 @nb.njit(cache=True)
-def _path_point(pos, heading, dist, i, k, n):
-    f = dist[i] * (k + 1) / n
-    return pos[i, 0] + f * np.cos(heading[i]), pos[i, 1] + f * np.sin(heading[i])
+def _paths(pos, heading, dist, n_samples):
+    """Sample points (N, S, 2) along each robot's straight drive, the last one its goal."""
+    n = pos.shape[0]
+    path = np.empty((n, n_samples, 2))
+    for i in range(n):
+        c, s = np.cos(heading[i]), np.sin(heading[i])
+        for k in range(n_samples):
+            f = dist[i] * (k + 1) / n_samples
+            path[i, k, 0] = pos[i, 0] + f * c
+            path[i, k, 1] = pos[i, 1] + f * s
+    return path
+
+
+@nb.njit(cache=True)
+def _conflicts(pos, path, moving, min_gap2):
+    """Drives whose swept samples come closer than 2r to another robot's final place."""
+    n, s = path.shape[0], path.shape[1]
+    final = pos.copy()
+    for i in range(n):
+        if moving[i]:
+            final[i, 0], final[i, 1] = path[i, s - 1, 0], path[i, s - 1, 1]
+    cancel = np.zeros(n, dtype=np.bool_)
+    for i in range(n):
+        if not moving[i]:
+            continue
+        for j in range(n):
+            if j == i:
+                continue
+            for k in range(s):
+                dx = path[i, k, 0] - final[j, 0]
+                dy = path[i, k, 1] - final[j, 1]
+                if dx * dx + dy * dy < min_gap2:
+                    cancel[i] = True
+                    if moving[j]:
+                        cancel[j] = True
+                    break
+            if cancel[i]:
+                break
+    return cancel
 
 
 @nb.njit(cache=True)
@@ -79,53 +115,26 @@ def drive_world(pos, heading, dist, blocked, p):
     """
     n = pos.shape[0]
     s = p.drive_samples
+    path = _paths(pos, heading, dist, s)
     moving = np.zeros(n, dtype=np.bool_)
     for i in range(n):
         if dist[i] == 0.0:
             continue
         moving[i] = True
         for k in range(s):
-            x, y = _path_point(pos, heading, dist, i, k, s)
-            if blocked_at(blocked, p.fine, x, y):
+            if blocked_at(blocked, p.fine, path[i, k, 0], path[i, k, 1]):
                 moving[i] = False
                 break
     min_gap2 = 4.0 * p.radius * p.radius
-    changed = True
-    while changed:
-        changed = False
-        final = pos.copy()
-        for i in range(n):
-            if moving[i]:
-                final[i, 0], final[i, 1] = _path_point(pos, heading, dist, i, s - 1, s)
-        cancel = np.zeros(n, dtype=np.bool_)
-        for i in range(n):
-            if not moving[i]:
-                continue
-            for j in range(n):
-                if j == i:
-                    continue
-                for k in range(s):
-                    x, y = _path_point(pos, heading, dist, i, k, s)
-                    dx = x - final[j, 0]
-                    dy = y - final[j, 1]
-                    if dx * dx + dy * dy < min_gap2:
-                        cancel[i] = True
-                        if moving[j]:
-                            cancel[j] = True
-                        break
-                if cancel[i]:
-                    break
-        for i in range(n):
-            if cancel[i]:
-                moving[i] = False
-                changed = True
-        if changed:
-            continue
-        for i in range(n):
-            if moving[i]:
-                pos[i, 0], pos[i, 1] = final[i, 0], final[i, 1]
+    while True:
+        cancel = _conflicts(pos, path, moving, min_gap2)
+        if not cancel.any():
+            break
+        moving &= ~cancel
     hit = np.zeros(n, dtype=np.bool_)
     for i in range(n):
+        if moving[i]:
+            pos[i, 0], pos[i, 1] = path[i, s - 1, 0], path[i, s - 1, 1]
         hit[i] = dist[i] != 0.0 and not moving[i]
     return hit
 
