@@ -1,0 +1,234 @@
+"""The roles of the runtime as pure message-in / message-out objects.
+
+Each role turns the messages visible to it in step t into the messages it publishes stamped
+t (DESIGN §4). A role process (or the in-process runner) feeds it; the role itself does no
+I/O and knows nothing of buses. Inside, each role calls the same compiled kernels as the
+batched fast path, on arrays of its own size, so all three modes compute the same numbers.
+
+Messages are plain maps with the fields of :mod:`runtime.codec`'s schemas (``step`` first);
+``None`` stands for "no reading" where the arrays use NaN.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from agents.individual import ALONE, FOLLOWER, LEADER, RobotState, robot_step
+from agents.kernel_params import robot_limits, swarm_limits
+from agents.lists import csr, neighbour_lists
+from agents.swarm import SwarmMemory, swarm_step
+from agents.system import Contacts, SwarmStats, SystemAgent
+from runtime.config import RunConfig
+
+Message = dict[str, Any]
+
+
+def initial_plan(cfg: RunConfig) -> Message:
+    """The deployment plan every role starts from (stamped -1: known before step 0)."""
+    agent = SystemAgent.start(cfg.system, cfg.run.robots, cfg.swarm.mobility_sectors,
+                              cfg.formation)
+    return {"step": -1, "swarms": agent.plan(), "events": []}
+
+
+def _nan(x) -> float:
+    return np.nan if x is None else float(x)
+
+
+def _none(x: float):
+    return None if np.isnan(x) else float(x)
+
+
+def belief(plan: Message, robot: int) -> tuple[int, int, int]:
+    """(swarm, leader, role) of ``robot`` in a plan; (-1, -1, ALONE) if in no swarm."""
+    for entry in plan["swarms"]:
+        if robot in entry["members"]:
+            role = LEADER if entry["leader"] == robot else FOLLOWER
+            return int(entry["swarm"]), int(entry["leader"]), role
+    return -1, -1, ALONE
+
+
+class RobotRole:
+    """One robot's individual level: obs + plan + swarm command -> cmd + report."""
+
+    def __init__(self, robot: int, cfg: RunConfig) -> None:
+        self.robot = robot
+        self.seed = np.array([cfg.run.seed], dtype=np.int64)
+        self.rid = np.array([robot], dtype=np.int64)
+        self.lim = robot_limits(cfg.robot, cfg.individual)
+        self.state = RobotState.new(1)
+
+    def step(self, t: int, obs: Message, plan: Message,
+             swarm_cmd: Message | None) -> tuple[Message, Message]:
+        """Decide step t from the body observation and the latest visible radio messages."""
+        swarm, leader, role = belief(plan, self.robot)
+        uwb = obs.get("uwb")
+        arr = _obs_arrays(obs, uwb)
+        has_cmd = swarm_cmd is not None
+        heading = np.array([swarm_cmd["heading"] if has_cmd else 0.0])
+        leg = np.array([swarm_cmd["leg"] if has_cmd else 0.0])
+        answers = np.array([swarm_cmd["answers"] if has_cmd else -1], dtype=np.int64)
+        cmd_age = np.array([t - swarm_cmd["step"] if has_cmd else -1], dtype=np.int64)
+        row = np.array([0 if has_cmd else -1], dtype=np.int64)
+        bptr, bids, bxy = _broadcast(swarm_cmd)
+        nbr_ptr, nbr_xy = neighbour_lists(self.rid, row, bptr, bids, bxy)
+        leaders = np.array([e["leader"] for e in plan["swarms"]], dtype=np.int64)
+        cptr, cids = csr([leaders])
+        kind, value, target = np.empty(1, np.int64), np.empty(1), np.empty(1, np.int64)
+        mode, ready = np.empty(1, np.int64), np.empty(1, bool)
+        q, phi, contact = np.empty((1, 2)), np.empty(1), np.empty((1, 2))
+        robot_step(t, self.seed, self.rid, arr["ir"], arr["collided"], arr["uwb_target"],
+                   arr["uwb_range"], arr["uwb_bearing"], arr["uwb_rel_heading"], arr["alive"],
+                   np.array([role]), np.array([leader]),
+                   np.array([t - plan["step"]], dtype=np.int64), heading, leg, answers,
+                   cmd_age, nbr_ptr, nbr_xy, cptr, cids, self.state, self.lim, kind, value,
+                   target, mode, ready, q, phi, contact)
+        cmd = {"step": t, "robot": self.robot, "kind": int(kind[0]), "value": float(value[0]),
+               "uwb_target": int(target[0])}
+        report = {
+            "step": t, "robot": self.robot, "swarm": swarm, "leader": leader,
+            "role": int(mode[0]), "ready": bool(ready[0]),
+            "pos": None if np.isnan(q[0, 0]) else [float(q[0, 0]), float(q[0, 1])],
+            "rel_heading": _none(phi[0]), "ir": obs["ir"], "collided": bool(obs["collided"]),
+            "odom_kind": int(obs["odom_kind"]), "odom_value": float(obs["odom_value"]),
+            "contact": None if contact[0, 0] < 0 else [int(contact[0, 0]),
+                                                        float(contact[0, 1])],
+        }
+        return cmd, report
+
+
+def _obs_arrays(obs: Message, uwb: Message | None) -> dict[str, np.ndarray]:
+    return {
+        "ir": np.array([_nan(obs["ir"])]),
+        "collided": np.array([bool(obs["collided"])]),
+        "alive": np.array([bool(obs["alive"])]),
+        "uwb_target": np.array([uwb["target"] if uwb else -1], dtype=np.int64),
+        "uwb_range": np.array([uwb["range"] if uwb else np.nan]),
+        "uwb_bearing": np.array([uwb["bearing"] if uwb else np.nan]),
+        "uwb_rel_heading": np.array([uwb["rel_heading"] if uwb else np.nan]),
+    }
+
+
+def _broadcast(swarm_cmd: Message | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    if swarm_cmd is None:
+        return np.zeros(2, np.int64), np.zeros(0, np.int64), np.zeros((0, 2))
+    ids = np.asarray(swarm_cmd["located"], dtype=np.int64)
+    xy = np.asarray(swarm_cmd["positions"], dtype=np.float64).reshape(-1, 2)
+    return np.array([0, len(ids)], dtype=np.int64), ids, xy
+
+
+@dataclass
+class _ReportRows:
+    """Members' latest reports as the arrays the swarm kernel takes."""
+
+    rid: np.ndarray
+    leader: np.ndarray
+    stamp: np.ndarray
+    ready: np.ndarray
+    q: np.ndarray
+    phi: np.ndarray
+    ir: np.ndarray
+    collided: np.ndarray
+    odom_kind: np.ndarray
+    odom_value: np.ndarray
+
+    @staticmethod
+    def of(members: list[int], reports: dict[int, Message]) -> _ReportRows:
+        m = len(members)
+        rows = _ReportRows(np.asarray(members, dtype=np.int64), np.full(m, -1, np.int64),
+                           np.full(m, -1, np.int64), np.zeros(m, bool), np.full((m, 2), np.nan),
+                           np.full(m, np.nan), np.full(m, np.nan), np.zeros(m, bool),
+                           np.full(m, 2, np.int64), np.zeros(m))
+        for k, rid in enumerate(members):
+            r = reports.get(rid)
+            if r is None:
+                continue
+            rows.leader[k], rows.stamp[k], rows.ready[k] = r["leader"], r["step"], r["ready"]
+            if r["pos"] is not None:
+                rows.q[k] = r["pos"]
+            rows.phi[k] = _nan(r["rel_heading"])
+            rows.ir[k] = _nan(r["ir"])
+            rows.collided[k] = r["collided"]
+            rows.odom_kind[k], rows.odom_value[k] = r["odom_kind"], r["odom_value"]
+        return rows
+
+
+class SwarmAgentRole:
+    """The swarm agent of one swarm: members' reports -> swarm command + statistics."""
+
+    def __init__(self, swarm: int, cfg: RunConfig) -> None:
+        self.swarm = swarm
+        self.cfg = cfg
+        self.n = cfg.run.robots
+        self.lim = swarm_limits(cfg.robot, cfg.swarm, cfg.system)
+        self.memory = SwarmMemory.new(1, self.n, cfg.swarm.memory)
+
+    def step(self, t: int, entry: Message, reports: dict[int, Message]
+             ) -> tuple[Message, Message]:
+        """Step t for the plan entry ``entry`` of this swarm, from the latest reports."""
+        members = list(entry["members"])
+        leader = int(entry["leader"])
+        rows = _ReportRows.of(members, reports)
+        m = len(members)
+        k = self.cfg.swarm.mobility_sectors
+        heading, leg, answers = np.zeros(1), np.zeros(1), np.full(1, -1, np.int64)
+        sector, score = np.full(m, -1, np.int64), np.zeros(m)
+        sector_scores, mean_score = np.zeros((1, k)), np.zeros(1)
+        swarm_step(np.array([self.cfg.run.seed], dtype=np.int64),
+                   np.array([self.swarm], dtype=np.int64), np.array([leader], dtype=np.int64),
+                   np.zeros(1, np.int64), np.array([0, m], dtype=np.int64),
+                   np.arange(m, dtype=np.int64), rows.rid, rows.leader, rows.stamp, rows.ready,
+                   rows.q, rows.phi, rows.ir, rows.collided, rows.odom_kind, rows.odom_value,
+                   self.memory, self.lim, heading, leg, answers, sector, score, sector_scores,
+                   mean_score)
+        located = (rows.leader == leader) & ~np.isnan(rows.q[:, 0])
+        cmd = {"step": t, "swarm": self.swarm, "leader": leader, "heading": float(heading[0]),
+               "leg": float(leg[0]), "answers": int(answers[0]), "members": members,
+               "located": rows.rid[located].tolist(),
+               "positions": rows.q[located].ravel().tolist()}
+        stats = {"step": t, "swarm": self.swarm, "leader": leader, "members": members,
+                 "sectors": sector.tolist(), "scores": score.tolist(),
+                 "sector_scores": [_none(x) for x in sector_scores[0]],
+                 "mean_score": _none(mean_score[0])}
+        return cmd, stats
+
+
+@dataclass
+class SystemAgentRole:
+    """The system agent: reports + swarm statistics -> plan."""
+
+    cfg: RunConfig
+    agent: SystemAgent = field(init=False)
+    contacts: Contacts = field(init=False)
+    seen: dict[int, int] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        n = self.cfg.run.robots
+        self.agent = SystemAgent.start(self.cfg.system, n, self.cfg.swarm.mobility_sectors,
+                                       self.cfg.formation)
+        self.contacts = Contacts.new(n)
+
+    def step(self, t: int, reports: dict[int, Message], stats: dict[int, Message]
+             ) -> Message:
+        """Plan of step t from the latest visible reports and statistics."""
+        fresh = [r for rid, r in sorted(reports.items()) if r["step"] > self.seen.get(rid, -1)]
+        for r in fresh:
+            self.seen[r["robot"]] = r["step"]
+        if fresh:
+            contact = [r["contact"] or (-1, np.nan) for r in fresh]
+            self.contacts.record(np.array([r["robot"] for r in fresh], dtype=np.int64),
+                                 np.array([r["step"] for r in fresh], dtype=np.int64),
+                                 np.array([c[0] for c in contact], dtype=np.int64),
+                                 np.array([c[1] for c in contact], dtype=np.float64))
+        events = self.agent.step(t, self.contacts, {sid: _stats(m) for sid, m in stats.items()})
+        return {"step": t, "swarms": self.agent.plan(), "events": [e.as_dict() for e in events]}
+
+
+def _stats(msg: Message) -> SwarmStats:
+    return SwarmStats(stamp=msg["step"], members=np.asarray(msg["members"], dtype=np.int64),
+                      sectors=np.asarray(msg["sectors"], dtype=np.int64),
+                      scores=np.asarray(msg["scores"], dtype=np.float64),
+                      sector_scores=np.array([_nan(x) for x in msg["sector_scores"]]),
+                      mean_score=_nan(msg["mean_score"]))
