@@ -1,0 +1,354 @@
+"""Tests of the Rerun telemetry sink (runtime/telemetry.py).
+
+Every test keeps Rerun's analytics off (a private XDG config with `rerun analytics disable`) and
+every server a test starts listens on 127.0.0.1 only.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pytest
+
+from runtime import telemetry
+from runtime.telemetry import StepFrame, TelemetrySink, read_rrd
+
+RERUN_CLI = Path(sys.executable).with_name("rerun")
+STEPS = 50
+BRANCH_STEP = 20
+ROWS, COLS, RES = 40, 60, 0.05
+
+DOCUMENTED_PATHS = {
+    "/world/map",
+    "/world/explored",
+    "/world/robots",
+    "/world/headings",
+    "/world/leaders",
+    "/world/trails",
+    "/swarms",
+    "/events/branch",
+    "/scalars/exploration_rate",
+    "/scalars/swarm_count",
+    "/scalars/collisions",
+    "/scalars/radio_dropped",
+    "/scalars/radio_lost",
+}
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _no_rerun_analytics(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
+    """Point Rerun's config/data dirs at a temp dir and disable its analytics there."""
+    home = tmp_path_factory.mktemp("rerun-home")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("XDG_CONFIG_HOME", str(home / "config"))
+        mp.setenv("XDG_DATA_HOME", str(home / "data"))
+        subprocess.run(
+            [str(RERUN_CLI), "analytics", "disable"], check=True, capture_output=True, timeout=30
+        )
+        yield
+
+
+def synthetic_map() -> tuple[np.ndarray, np.ndarray]:
+    """A walled 40x60 room with one inner wall; explorable = free cells."""
+    occupied = np.zeros((ROWS, COLS), dtype=bool)
+    occupied[[0, -1], :] = True
+    occupied[:, [0, -1]] = True
+    occupied[5:30, 30] = True
+    return occupied, ~occupied
+
+
+def synthetic_frame(step: int, explorable: np.ndarray) -> StepFrame:
+    """Three robots; one swarm until BRANCH_STEP, then robot 2 leads its own swarm 1."""
+    t = step * 0.1
+    positions = np.array(
+        [[0.3 + 0.02 * step, 0.5], [0.3 + 0.02 * step, 0.8], [0.5, 0.5 + 0.02 * step]]
+    )
+    branched = step >= BRANCH_STEP
+    explored = np.zeros((ROWS, COLS), dtype=bool)
+    explored[:, : 2 + step] = True
+    explored &= explorable
+    return StepFrame(
+        step=step,
+        sim_time=t,
+        robot_ids=np.array([0, 1, 2]),
+        positions=positions,
+        headings=np.array([0.0, 0.0, np.pi / 2]),
+        swarm_ids=np.array([0, 0, 1 if branched else 0]),
+        is_leader=np.array([True, False, branched]),
+        alive=np.ones(3, dtype=bool),
+        explored=explored,
+        scalars={
+            "exploration_rate": explored.sum() / explorable.sum(),
+            "swarm_count": 2.0 if branched else 1.0,
+            "collisions": 0.0,
+            "radio_dropped": float(step // 10),
+            "radio_lost": 0.0,
+        },
+    )
+
+
+def run_synthetic(sink: TelemetrySink) -> dict:
+    """Log the synthetic run (map, STEPS frames, one branch event) and close the sink."""
+    occupied, explorable = synthetic_map()
+    sink.log_map(occupied, explorable, RES)
+    for step in range(STEPS):
+        sink.log_step(synthetic_frame(step, explorable))
+        if step == BRANCH_STEP:
+            sink.log_event(step, "branch", "swarm 0 branched: robot 2 leads swarm 1", step * 0.1)
+    return sink.close()
+
+
+def temporal(table: pa.Table, column: str) -> pa.Table:
+    """Rows of ``table`` that have a step and a non-null ``column``, sorted by step."""
+    mask = table["step"].is_valid().to_numpy(zero_copy_only=False)
+    mask &= table[column].is_valid().to_numpy(zero_copy_only=False)
+    rows = table.filter(mask)
+    return rows.take(np.argsort(rows["step"].to_numpy()))
+
+
+@pytest.fixture(scope="module")
+def saved_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+    out = tmp_path_factory.mktemp("save")
+    stats = run_synthetic(TelemetrySink("save", out_dir=out))
+    return out / "run.rrd", stats
+
+
+def test_save_writes_documented_entities(saved_run: tuple[Path, dict]) -> None:
+    rrd, stats = saved_run
+    tables = read_rrd(rrd)
+    assert set(tables) >= DOCUMENTED_PATHS, DOCUMENTED_PATHS - set(tables)
+    assert stats == {
+        "frames_logged": STEPS,
+        "frames_dropped": 0,
+        "frames_decimated": 0,
+        "events_logged": 1,
+        "events_dropped": 0,
+        "errors": 0,
+    }
+
+
+def test_save_one_robot_row_per_step(saved_run: tuple[Path, dict]) -> None:
+    robots = temporal(read_rrd(saved_run[0])["/world/robots"], "Points2D:positions")
+    assert robots["step"].to_pylist() == list(range(STEPS))
+    last = robots.slice(STEPS - 1).to_pylist()[0]
+    assert np.allclose(
+        last["Points2D:positions"], synthetic_frame(STEPS - 1, synthetic_map()[1]).positions
+    )
+    assert last["swarm_id"] == [0, 0, 1]
+    assert last["leader"] == [True, False, True]
+
+
+def test_save_colours_by_swarm(saved_run: tuple[Path, dict]) -> None:
+    robots = temporal(read_rrd(saved_run[0])["/world/robots"], "Points2D:colors")
+    before, after = robots.slice(0).to_pylist()[0], robots.slice(STEPS - 1).to_pylist()[0]
+    assert len(set(before["Points2D:colors"])) == 1  # one swarm, one colour
+    assert before["Points2D:colors"][0] == after["Points2D:colors"][0]  # stable palette
+    assert after["Points2D:colors"][2] != after["Points2D:colors"][0]  # swarm 1 differs
+
+
+def test_save_exploration_rate_rises(saved_run: tuple[Path, dict]) -> None:
+    rate = temporal(read_rrd(saved_run[0])["/scalars/exploration_rate"], "Scalars:scalars")
+    values = [v[0] for v in rate["Scalars:scalars"].to_pylist()]
+    assert len(values) == STEPS
+    assert np.all(np.diff(values) > 0)
+    assert 0 < values[0] < values[-1] <= 1
+
+
+def test_save_explored_mask_is_decimated(saved_run: tuple[Path, dict]) -> None:
+    explored = temporal(read_rrd(saved_run[0])["/world/explored"], "SegmentationImage:buffer")
+    assert explored["step"].to_pylist() == list(range(0, STEPS, 10))
+
+
+def test_save_branch_event_and_membership(saved_run: tuple[Path, dict]) -> None:
+    tables = read_rrd(saved_run[0])
+    events = temporal(tables["/events/branch"], "TextLog:text").to_pylist()
+    assert [(e["step"], e["TextLog:level"]) for e in events] == [(BRANCH_STEP, ["INFO"])]
+    assert events[0]["TextLog:text"] == ["[branch] swarm 0 branched: robot 2 leads swarm 1"]
+    swarms = temporal(tables["/swarms"], "TextDocument:text")
+    assert swarms["step"].to_pylist() == [0, BRANCH_STEP]  # re-logged only on change
+    assert "| 1 | 2 | 2 |" in swarms.slice(1).to_pylist()[0]["TextDocument:text"][0]
+
+
+def test_save_rrd_verify_passes(saved_run: tuple[Path, dict]) -> None:
+    result = subprocess.run(
+        [str(RERUN_CLI), "rrd", "verify", str(saved_run[0])],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert result.returncode == 0, result.stderr
+
+
+@pytest.mark.parametrize("k", [2, 5])
+def test_decimation_logs_every_kth_step(tmp_path: Path, k: int) -> None:
+    stats = run_synthetic(TelemetrySink("save", out_dir=tmp_path, decimation=k))
+    robots = temporal(read_rrd(tmp_path / "run.rrd")["/world/robots"], "Points2D:positions")
+    assert robots["step"].to_pylist() == list(range(0, STEPS, k))
+    assert stats["frames_logged"] == STEPS // k
+    assert stats["frames_decimated"] == STEPS - STEPS // k
+    assert stats["events_logged"] == 1  # events are never decimated
+
+
+def test_full_queue_drops_instead_of_blocking(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def slow_write(self: telemetry.RerunWriter, frames: list[StepFrame]) -> None:
+        time.sleep(0.05)
+
+    monkeypatch.setattr(telemetry.RerunWriter, "write_steps", slow_write)
+    sink = TelemetrySink("save", out_dir=tmp_path, queue_size=2)
+    explorable = synthetic_map()[1]
+    frames = [synthetic_frame(s, explorable) for s in range(100)]
+    start = time.monotonic()
+    accepted = [sink.log_step(f) for f in frames]
+    elapsed = time.monotonic() - start
+    stats = sink.close()
+    assert elapsed < 0.5, f"log_step blocked: 100 calls took {elapsed:.2f} s"
+    assert not all(accepted)
+    assert stats["frames_dropped"] == accepted.count(False) > 50
+    assert stats["frames_logged"] + stats["frames_dropped"] == 100
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_connect_to_dead_viewer_does_not_hang() -> None:
+    url = f"rerun+http://127.0.0.1:{free_port()}/proxy"
+    start = time.monotonic()
+    sink = TelemetrySink("connect", url=url)
+    stats = run_synthetic(sink)
+    assert time.monotonic() - start < 4.0
+    assert stats["errors"] >= 1
+    assert stats["frames_logged"] == 0
+
+
+def listening(port: int) -> list[str]:
+    """Local addresses (hex, as in /proc/net/tcp*) listening on ``port``."""
+    found = []
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        for line in Path(table).read_text().splitlines()[1:]:
+            local, state = line.split()[1], line.split()[3]
+            address, hex_port = local.rsplit(":", 1)
+            if state == "0A" and int(hex_port, 16) == port:
+                found.append(address)
+    return found
+
+
+def wait_listening(port: int, timeout: float = 10.0) -> list[str]:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if addresses := listening(port):
+            return addresses
+        time.sleep(0.05)
+    return []
+
+
+LOOPBACK_HEX = "0100007F"  # 127.0.0.1 in /proc/net/tcp byte order
+
+
+@pytest.mark.skipif(not Path("/proc/net/tcp").exists(), reason="needs Linux /proc/net/tcp")
+def test_web_mode_binds_loopback_only(capsys: pytest.CaptureFixture[str]) -> None:
+    sink = TelemetrySink("web", bind="127.0.0.1")
+    assert sink.viewer_url is not None and sink.url is not None
+    assert sink.viewer_url in capsys.readouterr().err
+    web_port = int(sink.viewer_url.split(":")[2].split("/")[0])
+    grpc_port = telemetry._url_address(sink.url)[1]
+    assert wait_listening(web_port) == [LOOPBACK_HEX]
+    assert wait_listening(grpc_port) == [LOOPBACK_HEX]
+    stats = run_synthetic(sink)
+    assert stats["errors"] == 0 and stats["frames_logged"] == STEPS
+    assert listening(web_port) == [] and listening(grpc_port) == []
+
+
+def test_connect_survives_viewer_exit() -> None:
+    server = TelemetrySink("web", bind="127.0.0.1")  # a real rerun server to connect to
+    assert wait_listening(telemetry._url_address(server.url)[1])
+    sink = TelemetrySink("connect", url=server.url)
+    explorable = synthetic_map()[1]
+    for step in range(10):
+        sink.log_step(synthetic_frame(step, explorable))
+    deadline = time.monotonic() + 10.0
+    while sink.stats["frames_logged"] < 10 and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert sink.stats == {**sink.stats, "frames_logged": 10, "errors": 0}
+    server.close()  # the viewer goes away mid-run
+    start = time.monotonic()
+    for step in range(10, 400):
+        sink.log_step(synthetic_frame(step, explorable))
+        time.sleep(0.005)
+    stats = sink.close()
+    assert time.monotonic() - start < 6.0
+    assert stats["frames_logged"] >= 10
+    assert stats["errors"] >= 1
+
+
+def test_off_mode_counts_without_rerun(tmp_path: Path) -> None:
+    sink = TelemetrySink("off", out_dir=tmp_path, decimation=5)
+    start = time.monotonic()
+    stats = run_synthetic(sink)
+    assert time.monotonic() - start < 0.5
+    assert stats == {
+        "frames_logged": STEPS // 5,
+        "frames_dropped": 0,
+        "frames_decimated": STEPS - STEPS // 5,
+        "events_logged": 1,
+        "events_dropped": 0,
+        "errors": 0,
+    }
+    assert os.listdir(tmp_path) == []
+
+
+def test_step_frame_rejects_mismatched_shapes() -> None:
+    with pytest.raises(ValueError, match=r"positions has shape \(3,\), expected \(3, 2\)"):
+        StepFrame(
+            step=4,
+            sim_time=0.4,
+            robot_ids=[0, 1, 2],
+            positions=[0.0, 1.0, 2.0],
+            headings=[0, 0, 0],
+            swarm_ids=[0, 0, 0],
+            is_leader=[1, 0, 0],
+            alive=[1, 1, 1],
+        )
+    with pytest.raises(ValueError, match="swarm_ids has shape"):
+        StepFrame(
+            step=4,
+            sim_time=0.4,
+            robot_ids=[0, 1],
+            positions=np.zeros((2, 2)),
+            headings=[0, 0],
+            swarm_ids=[0],
+            is_leader=[1, 0],
+            alive=[1, 1],
+        )
+
+
+def test_sink_rejects_bad_arguments(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="unknown: use one of save, spawn"):
+        TelemetrySink("file", out_dir=tmp_path)
+    with pytest.raises(ValueError, match="needs out_dir"):
+        TelemetrySink("save")
+    with pytest.raises(ValueError, match="expected rerun\\+http://HOST:PORT/proxy"):
+        TelemetrySink("connect", url="http://127.0.0.1:9876")
+    with pytest.raises(ValueError, match="decimation must be >= 1"):
+        TelemetrySink("off", decimation=0)
+
+
+def test_swarm_colours_are_stable_and_grey_when_alone() -> None:
+    colours = telemetry.swarm_colours(np.array([0, 3, -1, 3, 12]), np.array([1, 1, 1, 0, 1]))
+    assert (colours[0] == telemetry.SWARM_PALETTE[0]).all()
+    assert (colours[1] == telemetry.SWARM_PALETTE[3]).all()
+    assert (colours[2] == telemetry.ALONE_COLOUR).all()
+    assert (colours[3] == telemetry.DEAD_COLOUR).all()
+    assert (colours[4] == telemetry.SWARM_PALETTE[12 % len(telemetry.SWARM_PALETTE)]).all()
