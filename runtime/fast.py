@@ -12,7 +12,7 @@ The system agents stay Python objects (one per world): they only restructure swa
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -107,8 +107,10 @@ class FastRunner:
     """W episodes of one config on one map, with seeds ``seeds`` (one per world)."""
 
     def __init__(self, cfg: RunConfig, grid: GridMap, seeds: Sequence[int],
-                 record: bool = True) -> None:
+                 record: bool = True, on_step: Callable[[int, World, EpisodeRecord, dict],
+                                                        None] | None = None) -> None:
         self.cfg = cfg
+        self.on_step = on_step
         n = cfg.run.robots
         self.n = n
         self.world = World(grid, n, list(seeds), cfg.robot, cfg.sensors)
@@ -219,6 +221,8 @@ class FastRunner:
         self.plan_stamp = t
         self.t = t + 1
         self._snapshot()
+        if self.on_step is not None:
+            self.on_step(self.t, self.world, self.records[0], {})
 
     def _robots(self, t: int):
         obs = self.world.last_obs

@@ -9,6 +9,7 @@ so both modes give the same trajectory for the same config and seed (tested).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -70,8 +71,11 @@ class MessageLog:
 class InprocRunner:
     """One episode with every role as an object over an in-memory message log."""
 
-    def __init__(self, cfg: RunConfig, grid: GridMap, run_id: str = "inproc") -> None:
+    def __init__(self, cfg: RunConfig, grid: GridMap, run_id: str = "inproc",
+                 on_step: Callable[[int, World, EpisodeRecord, dict], None] | None = None
+                 ) -> None:
         self.cfg = cfg
+        self.on_step = on_step
         self.n = cfg.run.robots
         self.keys = Keys(run_id)
         self.model = ImpairmentModel.from_config(cfg.run.seed, cfg.impairment)
@@ -117,6 +121,8 @@ class InprocRunner:
         self.log.forget_before(t - self.log.depth - 1)
         self.t = t + 1
         self._snapshot()
+        if self.on_step is not None:
+            self.on_step(self.t, self.world, self.record, self.links.as_dict())
 
     def _robots(self, t: int, obs: Observation, out: list) -> tuple[np.ndarray, ...]:
         kind, value, target = np.full(self.n, 2), np.zeros(self.n), np.full(self.n, -1)
