@@ -31,3 +31,6 @@ maps: $(STAMP)
 
 clean:
 	rm -rf $(VENV) results .pytest_cache
+
+images:
+	deploy/build-images.sh

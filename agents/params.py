@@ -105,3 +105,5 @@ class SystemParams:
     """A UWB contact is remembered for this many steps."""
     lost_after: int = 40
     """A robot not heard from for this many steps leaves its swarm."""
+    swarm_agents: int = 6
+    """Size of the swarm-agent pool: at most this many swarms exist at once."""

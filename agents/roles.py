@@ -82,7 +82,8 @@ class RobotRole:
         robot_step(t, self.seed, self.rid, arr["ir"], arr["collided"], arr["uwb_target"],
                    arr["uwb_range"], arr["uwb_bearing"], arr["uwb_rel_heading"], arr["alive"],
                    np.array([role]), np.array([leader]),
-                   np.array([t - plan["step"]], dtype=np.int64), heading, leg, answers,
+                   np.array([t - max(plan["step"], swarm_cmd["step"] if has_cmd else -1)],
+                            dtype=np.int64), heading, leg, answers,
                    cmd_age, nbr_ptr, nbr_xy, cptr, cids, self.state, self.lim, kind, value,
                    target, mode, ready, q, phi, contact)
         cmd = {"step": t, "robot": self.robot, "kind": int(kind[0]), "value": float(value[0]),
@@ -210,8 +211,8 @@ class SystemAgentRole:
                                        self.cfg.formation)
         self.contacts = Contacts.new(n)
 
-    def step(self, t: int, reports: dict[int, Message], stats: dict[int, Message]
-             ) -> Message:
+    def step(self, t: int, reports: dict[int, Message], stats: dict[int, Message],
+             live_agents: set[int] | None = None) -> Message:
         """Plan of step t from the latest visible reports and statistics."""
         fresh = [r for rid, r in sorted(reports.items()) if r["step"] > self.seen.get(rid, -1)]
         for r in fresh:
@@ -222,7 +223,8 @@ class SystemAgentRole:
                                  np.array([r["step"] for r in fresh], dtype=np.int64),
                                  np.array([c[0] for c in contact], dtype=np.int64),
                                  np.array([c[1] for c in contact], dtype=np.float64))
-        events = self.agent.step(t, self.contacts, {sid: _stats(m) for sid, m in stats.items()})
+        events = self.agent.step(t, self.contacts, {sid: _stats(m) for sid, m in stats.items()},
+                                 live_agents)
         return {"step": t, "swarms": self.agent.plan(), "events": [e.as_dict() for e in events]}
 
 

@@ -322,6 +322,7 @@ def swarm_step(seeds, swarm_ids, leaders, slots, ptr, idx, rid, rep_leader, stam
             else:
                 mem.holding[m] += 1
             out_answers[s] = stamp[lead]
+            mem.answered[m] = stamp[lead]
 
 
 @nb.njit(cache=True)

@@ -21,6 +21,10 @@ Our rule (the paper gives the flow, not the thresholds), evaluated every
 
 Swarms involved in a branch or merge do not restructure again for ``cooldown`` steps.
 Every change is an :class:`Event` with its step and reason.
+
+Each swarm is served by one agent of a pool of ``swarm_agents`` swarm-agent processes; the
+plan names it. A branch needs a free live agent. When a swarm's agent is gone (its process
+died), the lowest free live agent takes the swarm over at once (a ``failover`` event).
 """
 
 from __future__ import annotations
@@ -42,6 +46,7 @@ class Swarm:
     sid: int
     leader: int
     members: list[int]
+    agent: int = 0
     changed: int = -(10**9)
     low_since: int | None = None
 
@@ -108,6 +113,7 @@ class SystemAgent:
     mobility_sectors: int = 8
     swarms: dict[int, Swarm] = field(default_factory=dict)
     next_id: int = 0
+    live: set[int] = field(default_factory=set)
     events: list[Event] = field(default_factory=list)
 
     @classmethod
@@ -120,11 +126,19 @@ class SystemAgent:
             agent.next_id = 1
         return agent
 
-    def step(self, t: int, contacts: Contacts, stats: dict[int, SwarmStats]) -> list[Event]:
-        """Decide at step t; returns this step's events (also appended to ``events``)."""
-        if t == 0 or t % self.params.decision_period:
-            return []
+    def step(self, t: int, contacts: Contacts, stats: dict[int, SwarmStats],
+             live_agents: set[int] | None = None) -> list[Event]:
+        """Decide at step t; returns this step's events (also appended to ``events``).
+
+        ``live_agents``: the pool agents alive now (default: the whole pool).
+        """
+        live = set(range(self.params.swarm_agents)) if live_agents is None else live_agents
         new: list[Event] = []
+        self._failover(t, live, new)
+        if t == 0 or t % self.params.decision_period:
+            self.events.extend(new)
+            return new
+        self.live = live
         self._maintain(t, contacts, stats, new)
         if self.params.branching:
             self._integrate(t, contacts, stats, new)
@@ -134,13 +148,30 @@ class SystemAgent:
 
     def plan(self) -> list[dict]:
         """The swarm table as plan entries, by swarm id."""
-        return [{"swarm": s.sid, "leader": s.leader, "members": list(s.members)}
-                for s in sorted(self.swarms.values(), key=lambda s: s.sid)]
+        return [{"swarm": s.sid, "leader": s.leader, "members": list(s.members),
+                 "agent": s.agent} for s in sorted(self.swarms.values(), key=lambda s: s.sid)]
+
+    def _free_agent(self, live: set[int]) -> int | None:
+        busy = {s.agent for s in self.swarms.values()}
+        free = sorted(a for a in live if a not in busy and a < self.params.swarm_agents)
+        return free[0] if free else None
+
+    def _failover(self, t: int, live: set[int], new: list[Event]) -> None:
+        for s in sorted(self.swarms.values(), key=lambda s: s.sid):
+            if s.agent in live:
+                continue
+            agent = self._free_agent(live)
+            if agent is None:
+                continue
+            new.append(Event(t, "failover", s.sid, f"swarm agent {s.agent} of swarm {s.sid} "
+                             f"is gone; agent {agent} takes over"))
+            s.agent = agent
 
     def restore(self, t: int, entries: list[dict]) -> None:
         """Resume from a swarm table heard in reports or an earlier plan (failover)."""
         self.swarms = {int(e["swarm"]): Swarm(int(e["swarm"]), int(e["leader"]),
-                                              sorted(int(m) for m in e["members"]), t)
+                                              sorted(int(m) for m in e["members"]),
+                                              int(e.get("agent", 0)), t)
                        for e in entries}
         self.next_id = max(self.swarms, default=-1) + 1
 
@@ -246,6 +277,9 @@ class SystemAgent:
             st = stats.get(sid)
             if st is None or len(s.members) < p.th_b or t - s.changed < p.cooldown:
                 continue
+            agent = self._free_agent(self.live)
+            if agent is None:
+                return
             sector = self._branch_sector(st)
             if sector is None:
                 continue
@@ -257,7 +291,7 @@ class SystemAgent:
             s.changed = t
             nid = self.next_id
             self.next_id += 1
-            self.swarms[nid] = Swarm(nid, leader, sorted(group), t)
+            self.swarms[nid] = Swarm(nid, leader, sorted(group), agent, t)
             new.append(Event(t, "branch", nid, f"swarm {sid} ({len(s.members) + len(group)} "
                              f"robots) split {len(group)} toward sector {sector} "
                              f"(s_m={st.sector_scores[sector]:.2f}); robot {leader} leads "

@@ -11,6 +11,7 @@ key (relative to ``swarmrt/<run_id>/``)    link class   direction
 ``body/join/<nonce>``                      body         sim -> that robot process: the id
 ``sim/clock``                              control      sim -> all: step barrier, "step t open"
 ``ctl/done/<role>``                        control      each role -> sim: "finished step t"
+``ctl/stats/<role>``                       control      each role -> sim: counters at exit
 ``alive/<role>``                           control      liveliness token of each process
 ``radio/robot/<robot>/report``             radio        robot -> swarm agent, system agent
 ``radio/swarm/<swarm>/cmd``                radio        swarm agent -> its members
@@ -81,6 +82,8 @@ ROUTES: dict[str, Route] = {
               "step barrier: step t is open"),
         Route("done", "ctl/done/<role>", _AGENTS, ("sim",), "done", "control",
               "a role has published everything for step t"),
+        Route("role_stats", "ctl/stats/<role>", _AGENTS, ("sim",), "role_stats", "control",
+              "a role's link and rejection counters, sent once at exit"),
         Route("alive", "alive/<role>", (*ROLES[:-1],), ("sim", "system-agent"), None, "control",
               "liveliness token (no payload); vanishes when the process dies"),
         Route("report", "radio/robot/<robot>/report", ("robot",),
@@ -155,6 +158,14 @@ class Keys:
     def done(self, role: str) -> str:
         """``role`` has finished step t (role -> sim)."""
         return self._k(f"ctl/done/{_check_name('role', role)}")
+
+    def role_stats(self, role: str) -> str:
+        """``role``'s counters at exit (role -> sim)."""
+        return self._k(f"ctl/stats/{_check_name('role', role)}")
+
+    def all_role_stats(self) -> str:
+        """Every role's exit counters."""
+        return self._k("ctl/stats/**")
 
     def alive(self, role: str) -> str:
         """Liveliness token of ``role``."""
@@ -285,6 +296,8 @@ def parse(key: str) -> tuple[str, int | str | None]:
         return "clock", None
     elif head == "ctl" and n >= 3 and c[1] == "done":
         return "done", _rest(key, c[2:], "role")
+    elif head == "ctl" and n >= 3 and c[1] == "stats":
+        return "role_stats", _rest(key, c[2:], "role")
     elif head == "alive" and n >= 2:
         return "alive", _rest(key, c[1:], "role")
     elif head == "radio":

@@ -38,6 +38,7 @@ CONCRETE = {
     K.obs(3): ("obs", 3), K.cmd(0): ("cmd", 0), K.join(): ("join", None),
     K.join_ack("n-1"): ("join_ack", "n-1"), K.clock(): ("clock", None),
     K.done("robot/3"): ("done", "robot/3"), K.alive("sim"): ("alive", "sim"),
+    K.role_stats("robot/3"): ("role_stats", "robot/3"),
     K.report(7): ("report", 7), K.swarm_cmd(2): ("swarm_cmd", 2),
     K.swarm_stats(2): ("swarm_stats", 2), K.plan(): ("plan", None),
     K.telemetry("pose/all"): ("telemetry", "pose/all"), K.admin("fault"): ("admin", "fault"),
@@ -223,7 +224,9 @@ def _echo_role(endpoint: str, run: str) -> None:
 
     def echo(_key: str, payload: bytes) -> None:
         msg = codec.decode(payload, "done")
-        bus.publish(keys.clock(), codec.encode("clock", step=msg["step"], alive=[1], roles=[]))
+        clock = codec.encode("clock", step=msg["step"], alive=[1], reported=[], swarms=[],
+                             planned=False, faults=[], final=False)
+        bus.publish(keys.clock(), clock)
 
     bus.subscribe(keys.done("sim"), echo)
     time.sleep(60)  # until the parent kills it
@@ -254,7 +257,7 @@ def test_zenoh_pubsub_and_liveliness_across_processes_and_sigkill(router) -> Non
         child.start()
         assert _wait_for(lambda: alive.get(K.alive("robot/1")) is True, 20), alive
         for step in range(3):
-            bus.publish(K.done("sim"), codec.encode("done", step=step, role="sim"))
+            bus.publish(K.done("sim"), codec.encode("done", step=step, role="sim", swarms=[]))
             assert clocks.get(timeout=5)["step"] == step
         os.kill(child.pid, signal.SIGKILL)
         assert _wait_for(lambda: alive.get(K.alive("robot/1")) is False), alive

@@ -109,11 +109,11 @@ def test_every_schema_round_trips(name: str, data: st.DataObject) -> None:
 
 
 def test_round_trip_of_a_realistic_report() -> None:
-    fields = dict(step=12, robot=3, swarm=1, leader=0, role=0, pos=[0.12, -0.3],
+    fields = dict(step=12, robot=3, swarm=1, leader=0, role=1, ready=False, pos=[0.12, -0.3],
                   rel_heading=0.5, ir=None, collided=False, odom_kind=0, odom_value=0.02,
-                  contacts=[[0, 0.4], [5, 1.25]])
+                  contact=[5, 1.25])
     msg = decode(encode("report", **fields), "report")
-    assert msg["pos"] == [0.12, -0.3] and msg["contacts"][1] == [5, 1.25]
+    assert msg["pos"] == [0.12, -0.3] and msg["contact"] == [5, 1.25]
     assert msg["step"] == 12 and msg["type"] == "report" and msg["v"] == SCHEMA_VERSION
 
 
@@ -201,12 +201,13 @@ def test_rejection_kinds(payload: bytes, kind: str) -> None:
 def test_oversized_is_checked_before_unpacking() -> None:
     assert kind_of(b"\xc1" * (MAX_PAYLOAD + 1)) == "oversized"
     with pytest.raises(Rejected) as info:
-        encode("clock", step=0, alive=[], roles=["r" * 64] * 2000)
+        encode("role_stats", step=0, role="sim",
+               links={f"k{i}": "r" * 1100 for i in range(64)}, rejected={})
     assert info.value.kind == "oversized"
 
 
 def test_unexpected_type_is_rejected() -> None:
-    assert kind_of(encode("done", step=1, role="sim"), expected="cmd") == "type"
+    assert kind_of(encode("done", step=1, role="sim", swarms=[]), expected="cmd") == "type"
 
 
 def test_non_bytes_payload_is_malformed() -> None:
@@ -255,8 +256,8 @@ def test_numbers_out_of_range_are_range_errors(name: str, field: str) -> None:
 
 
 def test_nested_errors_name_their_path() -> None:
-    body = valid_map("report", contacts=[[1, 0.5], [2, math.nan]])
-    with pytest.raises(Rejected, match=r"report\.contacts\[1\]\[1\]") as info:
+    body = valid_map("report", contact=[2, math.nan])
+    with pytest.raises(Rejected, match=r"report\.contact\[1\]") as info:
         decode(raw(body))
     assert info.value.kind == "nonfinite"
     uwb = {"target": 1, "range": 1.0, "bearing": 0.0}
@@ -288,7 +289,7 @@ def test_rejections_count_all_and_log_the_first_of_each_kind_once(
         for payload in (b"\xc1", b"\xc1", raw(valid_map("done", v=9)), b"\xc1"):
             assert rej.decode("robot/1", "k", payload) is None
         assert rej.decode("system", "k", b"\xc1") is None
-        assert rej.decode("system", "k", encode("done", step=0, role="a")) is not None
+        assert rej.decode("system", "k", encode("done", step=0, role="a", swarms=[])) is not None
     rej.record("robot/1", Rejected("stale", "step 3 < 4"))
     assert rej.as_dict() == {"robot/1": {"malformed": 3, "stale": 1, "version": 1},
                              "system": {"malformed": 1}}
