@@ -131,8 +131,9 @@ def _plan_move(state, i, vx, vy, allow_reverse):
 
 @nb.njit(cache=True)
 def _random_leg(seed, rid, t, state, i, lim):
-    u_turn = uniform_at(seed, rid, t, _WALK, np.uint64(0))
-    u_len = uniform_at(seed, rid, t, _WALK, np.uint64(1))
+    ut = np.uint64(t)  # all counters uint64: an int64 step mixes to float and biases u
+    u_turn = uniform_at(seed, rid, ut, _WALK, np.uint64(0))
+    u_len = uniform_at(seed, rid, ut, _WALK, np.uint64(1))
     state.plan_turn[i] = (2.0 * u_turn - 1.0) * np.pi
     state.plan_drive[i] = lim.walk_min + (lim.walk_max - lim.walk_min) * u_len
 
@@ -169,17 +170,18 @@ def _execute(state, i, ir, lim, out_kind, out_value):
 def _follower_move(seed, rid, t, i, qx, qy, phi, nbr_xy, lo, hi, state, lim):
     """Choose a follower's next move: back to the leader, or a PDC proposal."""
     c, s = np.cos(phi), np.sin(phi)
+    ut = np.uint64(t)  # all counters uint64 (see _random_leg)
     d = np.hypot(qx, qy)
     if d > lim.cohesion_radius:
         back = min(d - 0.5 * lim.cohesion_radius, 2.0 * lim.max_drive)
-        spread = lim.return_spread * (2.0 * uniform_at(seed, rid, t, _PDC, np.uint64(2)) - 1.0)
+        spread = lim.return_spread * (2.0 * uniform_at(seed, rid, ut, _PDC, np.uint64(2)) - 1.0)
         angle = np.arctan2(-qy, -qx) + spread
         dx, dy = back * np.cos(angle), back * np.sin(angle)
     else:
-        alpha = 2.0 * np.pi * uniform_at(seed, rid, t, _PDC, np.uint64(0))
+        alpha = 2.0 * np.pi * uniform_at(seed, rid, ut, _PDC, np.uint64(0))
         dx, dy = lim.pdc_step * np.cos(alpha), lim.pdc_step * np.sin(alpha)
         accept = pdc_acceptance(qx, qy, qx + dx, qy + dy, nbr_xy, lo, hi, lim)
-        if uniform_at(seed, rid, t, _PDC, np.uint64(1)) >= accept:
+        if uniform_at(seed, rid, ut, _PDC, np.uint64(1)) >= accept:
             return
     _plan_move(state, i, c * dx - s * dy, s * dx + c * dy, True)
 

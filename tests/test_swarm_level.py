@@ -1,0 +1,339 @@
+"""Swarm level (Section III-C): VFH + fuzzy heading selection and the swarm agent's kernel.
+
+Hand-made obstacle memories in the leader frame (x ahead, y left) are fed through the VFH
+chain; distributions over the uniform draw u are measured on a fine grid of u, so the
+frequencies are exact up to 1/len(grid) and the tests are deterministic.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+from agents.kernel_params import swarm_limits
+from agents.params import SwarmParams, SystemParams
+from agents.swarm import (
+    SwarmMemory,
+    exploration_improvement,
+    final_histogram,
+    fuzzy_membership,
+    obstacle_histogram,
+    sector_centres,
+    sector_of,
+    select_heading,
+    swarm_step,
+    traversability,
+    upper_quartile,
+    vfh_heading,
+)
+from runtime.config import load
+from sim.kernels import DRIVE, IDLE, ROTATE
+from sim.world import RobotSpec
+
+LIM = swarm_limits(RobotSpec(), SwarmParams(), SystemParams())
+N = LIM.sectors
+WIDTH = 2 * math.pi / N
+U_GRID = (np.arange(4000) + 0.5) / 4000
+EMPTY = (np.zeros(0), np.zeros(0), np.zeros(0))
+
+
+def wall(half_width_deg: float, dist: float = 0.3, per_degree: float = 2.0):
+    """Remembered hits on an arc ``dist`` ahead covering +-half_width_deg (weight 1 each)."""
+    n = int(2 * half_width_deg * per_degree) + 1
+    ang = np.deg2rad(np.linspace(-half_width_deg, half_width_deg, n))
+    return dist * np.cos(ang), dist * np.sin(ang), np.ones(n)
+
+
+def headings(memory, k_e: float) -> np.ndarray:
+    """vfh_heading over the whole u grid."""
+    hx, hy, hw = memory
+    return np.array([vfh_heading(hx, hy, hw, LIM, u, k_e) for u in U_GRID])
+
+
+def within(h: np.ndarray, half_deg: float) -> np.ndarray:
+    return np.abs(np.rad2deg(h)) <= half_deg + 1e-6
+
+
+# -- defaults ---------------------------------------------------------------------------------
+
+
+def test_paper_defaults_th_k_e_k_c():
+    p = SwarmParams()
+    assert (p.th, p.k_e, p.k_c) == (0.5, 10.0, 5.0)
+    assert (LIM.th, LIM.k_e, LIM.k_c) == (0.5, 10.0, 5.0)
+    cfg = load()
+    assert (cfg.swarm.th, cfg.swarm.k_e, cfg.swarm.k_c) == (0.5, 10.0, 5.0)
+
+
+# -- the histogram chain ----------------------------------------------------------------------
+
+
+def test_sector_centres_start_ahead_and_sector_of_rounds_to_nearest_centre():
+    theta = sector_centres(N)
+    assert theta[0] == 0.0
+    assert np.allclose(np.diff(theta), WIDTH)
+    for i, c in enumerate(theta):
+        assert sector_of(c, N) == i
+        assert sector_of(c + 0.49 * WIDTH, N) == i
+        assert sector_of(c - 0.49 * WIDTH, N) == i
+        assert sector_of(c - 2 * math.pi, N) == i
+    assert sector_of(-0.51 * WIDTH, N) == N - 1
+
+
+def test_obstacle_histogram_weights_hits_by_fading_and_nearness():
+    hx = np.array([0.5, 0.0, 0.25, 2.0, 0.1])
+    hy = np.array([0.0, 0.5, 0.0, 0.0, 0.0])
+    hw = np.array([1.0, 0.5, 0.2, 1.0, 0.0])  # the last one is forgotten (weight 0)
+    d = obstacle_histogram(hx, hy, hw, N, 1.0)
+    expected = np.zeros(N)
+    expected[0] = 1.0 * 0.5 + 0.2 * 0.75  # the hit 2 m ahead is beyond hit_range
+    expected[N // 4] = 0.5 * 0.5
+    assert np.allclose(d, expected)
+
+
+@settings(max_examples=60, deadline=None)
+@given(hnp.arrays(np.float64, N, elements=st.floats(0.0, 50.0)), st.integers(0, N - 1),
+       st.floats(0.01, 10.0))
+def test_traversability_formula_and_monotone(d, i, extra):
+    p = traversability(d)
+    smooth = d + 0.5 * (np.roll(d, 1) + np.roll(d, -1))
+    assert np.allclose(p, 1.0 / (1.0 + smooth))
+    assert np.all((p > 0.0) & (p <= 1.0))
+    more = d.copy()
+    more[i] += extra
+    q = traversability(more)
+    touched = [(i - 1) % N, i, (i + 1) % N]
+    assert np.all(q[touched] < p[touched])
+    others = np.setdiff1d(np.arange(N), touched)
+    assert np.array_equal(q[others], p[others])
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.floats(0.0, 1.0), st.floats(0.0, 1.0), st.floats(0.0, 1.0), st.floats(0.1, 50.0))
+def test_fuzzy_membership_formula_and_monotone(a, b, th, k_c):
+    lo, hi = min(a, b), max(a, b)
+    mu = fuzzy_membership(np.array([lo, hi]), th, k_c)
+    assert np.allclose(mu, 1.0 / (1.0 + np.exp(-k_c * (np.array([lo, hi]) - th))))
+    assert mu[0] <= mu[1]
+    assert fuzzy_membership(np.array([th]), th, k_c)[0] == pytest.approx(0.5)
+
+
+def test_fuzzy_membership_steeper_with_k_c():
+    p = np.array([0.2, 0.8])
+    soft, sharp = fuzzy_membership(p, 0.5, 1.0), fuzzy_membership(p, 0.5, 20.0)
+    assert sharp[0] < soft[0] < 0.5 < soft[1] < sharp[1]
+
+
+def test_exploration_improvement_is_von_mises_scaled_to_peak_one():
+    theta = np.linspace(-math.pi, math.pi, 181)
+    for mu, k in ((0.0, 10.0), (1.0, 3.0), (-2.5, 0.5)):
+        pe = exploration_improvement(theta, mu, k)
+        pdf = np.exp(k * np.cos(theta - mu)) / (2 * math.pi * np.i0(k))
+        assert np.allclose(pe * np.exp(k) / (2 * math.pi * np.i0(k)), pdf)
+        assert exploration_improvement(np.array([mu]), mu, k)[0] == pytest.approx(1.0)
+        off = np.abs(np.angle(np.exp(1j * (theta - mu))))
+        order = np.argsort(off)
+        assert np.all(np.diff(pe[order]) <= 1e-12)  # falls with the angle from mu
+    assert np.all(exploration_improvement(theta, 0.3, 0.0) == 1.0)
+
+
+def test_final_histogram_is_membership_times_p_e():
+    rng = np.random.default_rng(0)
+    p_d, p_e = rng.uniform(size=N), rng.uniform(size=N)
+    assert np.allclose(final_histogram(p_d, p_e, 0.5, 5.0), fuzzy_membership(p_d, 0.5, 5.0) * p_e)
+
+
+@settings(max_examples=100, deadline=None)
+@given(hnp.arrays(np.float64, st.integers(1, 72), elements=st.floats(0.0, 10.0)))
+def test_upper_quartile_is_numpy_percentile_75(r):
+    assert upper_quartile(r) == pytest.approx(np.percentile(r, 75), abs=1e-12)
+
+
+# -- selection --------------------------------------------------------------------------------
+
+
+@settings(max_examples=40, deadline=None)
+@given(hnp.arrays(np.float64, N, elements=st.floats(0.001, 1.0)))
+def test_select_heading_only_upper_quartile_proportionally_to_r(r):
+    theta = sector_centres(N)
+    picks = np.array([select_heading(r, theta, u) for u in U_GRID])
+    idx = np.rint(picks / WIDTH).astype(int) % N
+    q = np.percentile(r, 75)
+    assert np.all(r[idx] >= q)
+    eligible = r >= q
+    expected = np.where(eligible, r, 0.0) / r[eligible].sum()
+    freq = np.bincount(idx, minlength=N) / len(U_GRID)
+    assert np.abs(freq - expected).max() <= 2.0 / len(U_GRID)
+
+
+def test_select_heading_with_random_draws_matches_r_statistically():
+    theta = sector_centres(8)
+    r = np.array([0.1, 0.9, 0.2, 0.6, 0.05, 0.3, 0.8, 0.4])  # upper quartile: 0.65
+    u = np.random.default_rng(1).uniform(size=20000)
+    picks = np.rint(np.array([select_heading(r, theta, x) for x in u]) / (2 * np.pi / 8))
+    counts = np.bincount(picks.astype(int) % 8, minlength=8)
+    assert set(np.flatnonzero(counts)) == {1, 6}
+    p = 0.9 / 1.7
+    sigma = math.sqrt(len(u) * p * (1 - p))
+    assert abs(counts[1] - len(u) * p) < 5 * sigma
+
+
+# -- the whole chain: reversal and walls -------------------------------------------------------
+
+
+def test_free_field_heading_stays_ahead_with_k_e_and_anywhere_without():
+    ahead = headings(EMPTY, LIM.k_e)
+    assert np.all(within(ahead, 40.0))
+    values, counts = np.unique(np.round(np.rad2deg(ahead)), return_counts=True)
+    assert values[np.argmax(counts)] == 0.0  # most likely: straight on
+    anywhere = headings(EMPTY, 0.0)
+    assert len(np.unique(np.round(anywhere, 6))) == N  # every sector is reachable
+    assert (~within(anywhere, 90.0)).mean() == pytest.approx(0.5, abs=0.05)  # half go back
+
+
+def test_wall_ahead_is_avoided_when_p_e_is_flat():
+    # The swarm agent uses k_e = 0 after a blocked leg (the leader could not go on): then no
+    # draw of u sends the swarm into the remembered wall, whatever its width.
+    for half in (10, 30, 60, 100):
+        h = headings(wall(half), 0.0)
+        assert not within(h, half + 15.0).any(), half
+
+
+def test_wall_ahead_lowers_the_chance_of_heading_into_it_under_defaults():
+    # With k_e = 10 the fuzzy threshold can only scale R by mu in [sigmoid(-2.5), sigmoid(2.5)]
+    # (a factor ~12), so a post straight ahead is avoided in probability, not surely.
+    free = headings(EMPTY, LIM.k_e)
+    post = headings(wall(10), LIM.k_e)
+    into_free, into_post = within(free, 20.0).mean(), within(post, 20.0).mean()
+    assert into_post < 0.5 * into_free
+    values, counts = np.unique(np.round(np.rad2deg(post)), return_counts=True)
+    assert abs(values[np.argmax(counts)]) == 30.0  # the most likely heading passes the post
+
+
+def test_wall_on_one_side_pushes_heading_to_the_other():
+    hx, hy, hw = wall(25)
+    c, s = math.cos(math.radians(30)), math.sin(math.radians(30))
+    left = (c * hx - s * hy, s * hx + c * hy, hw)  # the wall covers 5..55 deg on the left
+    h = np.rad2deg(headings(left, LIM.k_e))
+    assert (h < 0).mean() > 0.75
+    assert (h > 0).mean() < 0.15
+    assert np.all(np.abs(h) <= 50.0 + 1e-6)  # the quartile stays near ahead (P_e)
+
+
+# -- swarm_step: memory in the leader frame, holding, mobility measures ------------------------
+
+
+class OneSwarm:
+    """Swarm agent slot 0 serving swarm 7 of robots 0..n-1, led by robot 0."""
+
+    def __init__(self, n: int = 4, **changes) -> None:
+        self.n = n
+        self.lim = LIM._replace(**changes)
+        self.mem = SwarmMemory.new(1, n, SwarmParams().memory)
+        self.q = np.zeros((n, 2))
+        self.phi = np.zeros(n)
+        self.ir = np.full(n, np.nan)
+        self.collided = np.zeros(n, bool)
+        self.kind = np.full(n, IDLE, np.int64)
+        self.value = np.zeros(n)
+        self.ready = np.zeros(n, bool)
+        self.leader_of = np.zeros(n, np.int64)
+
+    def step(self, stamp: int) -> dict:
+        n, k = self.n, self.lim.mobility_sectors
+        out = dict(heading=np.zeros(1), leg=np.zeros(1), answers=np.zeros(1, np.int64),
+                   sector=np.zeros(n, np.int64), score=np.zeros(n),
+                   sector_scores=np.zeros((1, k)), mean_score=np.zeros(1))
+        swarm_step(np.array([5]), np.array([7]), np.array([0]), np.array([0]),
+                   np.array([0, n]), np.arange(n), np.arange(n), self.leader_of,
+                   np.full(n, stamp), self.ready, self.q, self.phi, self.ir, self.collided,
+                   self.kind, self.value, self.mem, self.lim, out["heading"], out["leg"],
+                   out["answers"], out["sector"], out["score"], out["sector_scores"],
+                   out["mean_score"])
+        return out
+
+    def hits(self) -> np.ndarray:
+        live = self.mem.hw[0] > 0
+        return np.stack([self.mem.hx[0][live], self.mem.hy[0][live], self.mem.hw[0][live]], 1)
+
+
+def test_ir_hits_are_remembered_in_the_leader_frame_and_move_with_the_leader():
+    sw = OneSwarm()
+    sw.q[1] = (0.3, 0.0)  # ahead of the leader, facing ahead
+    sw.q[2] = (0.0, 0.3)  # left of the leader, facing away from it (heading +90 deg)
+    sw.phi[2] = -math.pi / 2  # rel_heading = leader heading - own heading
+    sw.ir[1], sw.ir[2] = 0.05, 0.10
+    sw.step(0)
+    reach = RobotSpec().radius
+    hits = sw.hits()
+    assert np.allclose(hits[0], (0.3 + reach + 0.05, 0.0, 1.0))
+    assert np.allclose(hits[1], (0.0, 0.3 + reach + 0.10, 1.0))
+    sw.step(0)  # the same (stale) reports add nothing
+    assert len(sw.hits()) == 2
+    sw.ir[:] = np.nan
+    sw.kind[0], sw.value[0] = DRIVE, 0.05  # the leader drove 5 cm: hits come 5 cm closer
+    sw.step(1)
+    assert np.allclose(sw.hits()[0], (0.3 + reach, 0.0, LIM.decay))
+    sw.kind[0], sw.value[0] = ROTATE, math.pi / 2  # turned left: what was ahead is now right
+    sw.step(2)
+    assert np.allclose(sw.hits()[0], (0.0, -(0.3 + reach), LIM.decay**2), atol=1e-12)
+
+
+def test_leader_holds_until_gathered_then_gets_a_leg():
+    sw = OneSwarm(n=4, max_hold=3)
+    sw.q[1:] = [(1.5, 0.0), (0.0, 1.5), (-1.5, 0.0)]  # nobody near the leader
+    sw.ready[0] = True
+    legs = []
+    for stamp in range(5):
+        out = sw.step(stamp)
+        assert out["answers"][0] == stamp
+        legs.append(out["leg"][0])
+    assert legs == [0.0, 0.0, 0.0, LIM.leader_leg, 0.0]  # max_hold holds, then it moves on
+    sw.q[1:] = [(0.3, 0.0), (0.0, 0.3), (1.5, 0.0)]  # 2 of 3 located members gathered
+    assert sw.step(5)["leg"][0] == LIM.leader_leg
+    out = sw.step(5)
+    assert out["answers"][0] == -1  # a stale (already answered) leader report: no decision
+    sw.ready[0] = False
+    out = sw.step(6)
+    assert out["answers"][0] == -1 and out["leg"][0] == 0.0  # a busy leader gets no decision
+
+
+def test_heading_ignores_p_e_after_a_blocked_leg():
+    def spread(blocked: bool) -> float:
+        out = []
+        for stamp in range(1, 200):
+            sw = OneSwarm(n=2)
+            sw.q[1] = (0.3, 0.0)
+            sw.ready[0] = True
+            sw.mem.leg_driven[0] = 0.0 if blocked else LIM.leader_leg
+            out.append(sw.step(stamp)["heading"][0])
+        return np.abs(np.array(out)).max()
+
+    assert spread(False) <= math.radians(40) + 1e-9
+    assert spread(True) > math.radians(120)
+
+
+def test_stuck_member_scores_below_a_moving_one():
+    sw = OneSwarm(n=3)
+    sw.q[1], sw.q[2] = (0.3, 0.0), (-0.3, 0.0)
+    sw.phi[2] = math.pi  # robot 2 faces away from the leader too (heading pi)
+    sw.step(0)
+    for stamp in range(1, 40):
+        sw.kind[1:] = DRIVE
+        sw.value[1], sw.value[2] = 0.02, 0.05
+        sw.q[1, 0] += 0.02  # robot 1 really moved outward; robot 2 is blocked, did not move
+        sw.collided[2] = True
+        out = sw.step(stamp)
+    s = out["score"]
+    assert s[1] > SystemParams().good_score > s[2]
+    assert out["sector"].tolist() == [-1, 0, LIM.mobility_sectors // 2]
+    sector_scores = out["sector_scores"][0]
+    assert sector_scores[0] == pytest.approx(s[1])
+    assert sector_scores[LIM.mobility_sectors // 2] == pytest.approx(s[2])
+    assert np.isnan(sector_scores[[1, 2, 3, 5, 6, 7]]).all()
+    assert out["mean_score"][0] == pytest.approx(s.mean())
