@@ -1,0 +1,393 @@
+"""System level (Section III-D, Fig. 3): branch / integrate / maintain, and eq. 1.
+
+Swarm tables, statistics and UWB contacts are made by hand, so each test states exactly the
+situation the rule of :mod:`agents.system` is about; a property test then drives random
+statistics and contacts through many decisions and checks the table stays consistent.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from agents.mobility import mobility_score, motion_agreement, predicted_position
+from agents.params import SystemParams
+from agents.system import Contacts, SwarmStats, SystemAgent
+from sim.kernels import DRIVE, IDLE, ROTATE
+
+N_ROBOTS = 20
+K = 8  # mobility sectors; 0 is the leader's heading
+P = replace(SystemParams(), branching=True)
+T = P.decision_period
+
+
+def agent(swarms: list[tuple[int, int, list[int]]], params: SystemParams = P,
+          changed: int = -(10**6), n: int = N_ROBOTS) -> SystemAgent:
+    """A system agent whose table is ``(sid, leader, members)``, last changed at ``changed``."""
+    a = SystemAgent.start(params, n, K, formation=False)
+    a.restore(changed, [{"swarm": sid, "leader": lead, "members": m, "agent": k}
+                        for k, (sid, lead, m) in enumerate(swarms)])
+    return a
+
+
+def heard(t: int, n: int = N_ROBOTS) -> Contacts:
+    """Every robot heard at step t - 1, no UWB contact."""
+    c = Contacts.new(n)
+    c.heard[:] = t - 1
+    return c
+
+
+def contact(c: Contacts, a: int, b: int, stamp: int, rng: float = 1.0) -> None:
+    c.stamp[a, b], c.range[a, b] = stamp, rng
+
+
+def stats(members, sectors=None, scores=None, sector_scores=None, mean: float = 0.8,
+          stamp: int = 0) -> SwarmStats:
+    m = np.asarray(members, dtype=np.int64)
+    sec = np.zeros(len(m), np.int64) if sectors is None else np.asarray(sectors, np.int64)
+    sc = np.full(len(m), 0.8) if scores is None else np.asarray(scores, float)
+    ss = np.full(K, np.nan)
+    for k, v in (sector_scores or {}).items():
+        ss[k] = v
+    return SwarmStats(stamp, m, sec, sc, ss, mean)
+
+
+def table(a: SystemAgent) -> dict[int, tuple[int, list[int]]]:
+    return {s.sid: (s.leader, sorted(s.members)) for s in a.swarms.values()}
+
+
+def check_table(a: SystemAgent) -> None:
+    """One leader per swarm, among its members; every robot in at most one swarm."""
+    placed: list[int] = []
+    for s in a.swarms.values():
+        assert s.members, s
+        assert s.leader in s.members
+        assert len(set(s.members)) == len(s.members)
+        placed += s.members
+    assert len(placed) == len(set(placed))
+    assert all(0 <= r < a.n_robots for r in placed)
+    leaders = [s.leader for s in a.swarms.values()]
+    assert len(leaders) == len(set(leaders))
+    agents = [s.agent for s in a.swarms.values()]
+    assert len(agents) == len(set(agents))
+    plan = a.plan()
+    assert [e["swarm"] for e in plan] == sorted(a.swarms)
+
+
+# -- eq. 1 and its ingredients -----------------------------------------------------------------
+
+
+@given(*(st.floats(-10, 10) for _ in range(6)))
+def test_mobility_score_is_the_weighted_sum(c, m, e, alpha, beta, gamma):
+    assert mobility_score(c, m, e, alpha, beta, gamma) == pytest.approx(
+        alpha * c + beta * m + gamma * e, abs=1e-9)
+
+
+def test_default_weights_make_collisions_lower_and_motion_raise_the_score():
+    p = SystemParams()
+    free = mobility_score(0.0, 1.0, 0.5, p.alpha, p.beta, p.gamma)
+    stuck = mobility_score(0.8, 0.1, 0.0, p.alpha, p.beta, p.gamma)
+    assert free > p.good_score > p.stuck_score > stuck
+
+
+def test_motion_agreement_is_one_when_motion_matches_and_falls_with_the_error():
+    assert motion_agreement(0.0, 0.0, 0.04) == 1.0
+    assert motion_agreement(0.04, 0.0, 0.04) == pytest.approx(math.exp(-1))
+    errs = np.linspace(0, 0.2, 11)
+    m = [motion_agreement(e, 0.0, 0.04) for e in errs]
+    assert np.all(np.diff(m) < 0)
+    assert motion_agreement(0.03, 0.04, 0.04) == pytest.approx(motion_agreement(0.05, 0.0, 0.04))
+
+
+def test_predicted_position_follows_own_and_leader_odometry():
+    # A robot at (0.3, 0) heading +90 deg (phi = -90 deg) drives 5 cm: it goes to (0.3, 0.05).
+    x, y = predicted_position(0.3, 0.0, -math.pi / 2, DRIVE, 0.05, IDLE, 0.0)
+    assert (x, y) == pytest.approx((0.3, 0.05))
+    # The leader drives 5 cm: the robot, idle, is 5 cm further back in the leader's frame.
+    assert predicted_position(0.3, 0.0, 0.0, IDLE, 0.0, DRIVE, 0.05) == pytest.approx((0.25, 0))
+    # The leader turns left 90 deg: what was ahead is now on its right.
+    x, y = predicted_position(0.3, 0.0, 0.0, IDLE, 0.0, ROTATE, math.pi / 2)
+    assert (x, y) == pytest.approx((0.0, -0.3))
+
+
+def test_contacts_record_keeps_the_latest_stamp_and_range():
+    c = Contacts.new(4)
+    c.record(np.array([1, 2, 3]), np.array([5, 6, 7]), np.array([0, -1, 9]),
+             np.array([0.7, np.nan, 0.2]))
+    assert c.heard.tolist() == [0, 5, 6, 7]
+    assert c.stamp[1, 0] == 5 and c.range[1, 0] == 0.7
+    assert (c.stamp[2] == -1).all() and (c.stamp[3] == -1).all()  # no target / unknown id
+    c.record(np.array([1]), np.array([3]), np.array([-1]), np.array([np.nan]))
+    assert c.heard[1] == 5  # an older report does not move 'heard' back
+
+
+# -- branch ------------------------------------------------------------------------------------
+
+AHEAD = list(range(1, 11))  # followers in sector 0 (the leader's heading)
+BEHIND = list(range(11, 20))  # followers in sector 4 (straight back: away from the heading)
+
+
+def two_corridors(good_back: float = 0.9, back_sector: int = 4, best: int = 15) -> SwarmStats:
+    members = list(range(N_ROBOTS))
+    sectors = [-1] + [0] * len(AHEAD) + [back_sector] * len(BEHIND)
+    scores = [0.8] * N_ROBOTS
+    scores[best] = 1.5
+    return stats(members, sectors, scores, {0: 0.8, back_sector: good_back})
+
+
+def test_large_swarm_facing_two_open_corridors_branches():
+    a = agent([(0, 0, list(range(N_ROBOTS)))])
+    a.next_id = 7  # ids are never reused: the new swarm gets a fresh one
+    events = a.step(T, heard(T), {0: two_corridors()})
+    check_table(a)
+    assert table(a) == {0: (0, [0, *AHEAD]), 7: (15, BEHIND)}
+    assert len(events) == 1
+    e = events[0]
+    assert (e.step, e.kind, e.swarm) == (T, "branch", 7)
+    assert "sector 4" in e.detail and "robot 15 leads swarm 7" in e.detail
+    assert e.as_dict() == {"step": T, "kind": "branch", "swarm": 7, "detail": e.detail}
+    assert a.events == events
+    assert min(len(s.members) for s in a.swarms.values()) > P.th_i
+    assert a.swarms[7].agent != a.swarms[0].agent
+    assert a.next_id == 8
+
+
+@pytest.mark.parametrize("case", ["one good sector", "both ahead", "small swarm", "method A",
+                                  "not a decision step", "split too small"])
+def test_no_branch_without_every_condition(case):
+    members = list(range(N_ROBOTS))
+    st_ = two_corridors()
+    params, t = P, T
+    if case == "one good sector":
+        st_ = two_corridors(good_back=P.good_score - 0.01)
+    elif case == "both ahead":
+        st_ = two_corridors(back_sector=2)  # 2 sectors off the heading still counts as ahead
+    elif case == "small swarm":
+        members = list(range(P.th_b - 1))
+        st_ = stats(members, [-1, 0, 0, 0, 0, 4, 4, 4, 4], None, {0: 0.8, 4: 0.9})
+    elif case == "method A":
+        params = replace(P, branching=False)
+    elif case == "not a decision step":
+        t = T + 1
+    elif case == "split too small":
+        sectors = [-1] + [0] * 16 + [4] * 3
+        st_ = stats(members, sectors, None, {0: 0.8, 4: 0.9})
+    a = agent([(0, 0, members)], params)
+    assert a.step(t, heard(t), {0: st_}) == []
+    assert table(a) == {0: (0, members)}
+
+
+# -- integrate (merge) -------------------------------------------------------------------------
+
+
+def small_and_big(changed: int = -(10**6)) -> SystemAgent:
+    return agent([(0, 0, list(range(10))), (1, 10, [10, 11, 12])], changed=changed)
+
+
+def test_small_swarm_in_uwb_contact_merges_into_the_other():
+    a = small_and_big()
+    c = heard(T)
+    contact(c, 10, 0, T - 1, 1.2)
+    events = a.step(T, c, {})
+    check_table(a)
+    assert table(a) == {0: (0, list(range(13)))}
+    assert [(e.step, e.kind, e.swarm) for e in events] == [(T, "merge", 1)]
+    assert "c_r=3 <= th_i=3" in events[0].detail and "into swarm 0" in events[0].detail
+
+
+def test_contact_measured_by_the_other_leader_counts_too():
+    a = small_and_big()
+    c = heard(T)
+    contact(c, 0, 10, T - 1, 0.9)
+    a.step(T, c, {})
+    assert list(a.swarms) == [0]
+
+
+@pytest.mark.parametrize("how", ["none", "too far", "too old", "a follower, not the leader"])
+def test_no_merge_without_contact(how):
+    a = small_and_big()
+    c = heard(T)
+    if how == "too far":
+        contact(c, 10, 0, T - 1, P.contact_range + 0.1)
+    elif how == "too old":
+        contact(c, 10, 0, T - P.contact_memory - 1, 0.5)
+    elif how == "a follower, not the leader":
+        contact(c, 10, 3, T - 1, 0.5)
+    assert a.step(T, c, {}) == []
+    assert sorted(a.swarms) == [0, 1]
+
+
+def test_merge_goes_to_the_nearest_swarm_in_contact():
+    a = agent([(0, 0, list(range(6))), (1, 6, list(range(6, 12))), (2, 12, [12, 13])])
+    c = heard(T)
+    contact(c, 12, 0, T - 1, 1.0)
+    contact(c, 12, 6, T - 1, 0.6)
+    a.step(T, c, {})
+    assert table(a)[1] == (6, [6, 7, 8, 9, 10, 11, 12, 13])
+    assert table(a)[0] == (0, list(range(6)))
+
+
+def test_stuck_swarm_in_contact_merges_after_stuck_steps():
+    a = agent([(0, 0, list(range(10))), (1, 10, list(range(10, 16)))])  # 6 > th_i robots
+    low = {1: stats(range(10, 16), mean=P.stuck_score - 0.1)}
+    merged_at = None
+    for t in range(T, 12 * T, T):
+        c = heard(t)
+        contact(c, 10, 0, t - 1, 1.0)
+        if a.step(t, c, low):
+            merged_at = t
+            break
+    assert merged_at == T + P.stuck_steps  # low since the first decision, for stuck_steps
+    assert "stuck" in a.events[-1].detail and a.events[-1].kind == "merge"
+
+
+def test_stuck_clock_restarts_when_the_score_recovers():
+    a = agent([(0, 0, list(range(10))), (1, 10, list(range(10, 16)))])
+    for t in range(T, 12 * T, T):
+        mean = P.stuck_score + 0.1 if t == 4 * T else P.stuck_score - 0.1
+        c = heard(t)
+        contact(c, 10, 0, t - 1, 1.0)
+        if a.step(t, c, {1: stats(range(10, 16), mean=mean)}):
+            break
+    assert a.events[-1].step == 5 * T + P.stuck_steps
+
+
+def test_cooldown_after_a_change_is_respected():
+    a = small_and_big(changed=0)
+    times = []
+    for t in range(T, P.cooldown + 3 * T, T):
+        c = heard(t)
+        contact(c, 10, 0, t - 1, 1.0)
+        if a.step(t, c, {}):
+            times.append(t)
+    assert times == [math.ceil(P.cooldown / T) * T]
+
+
+def test_a_branched_swarm_does_not_branch_again_during_cooldown():
+    a = agent([(0, 0, list(range(N_ROBOTS)))])
+    a.step(T, heard(T), {0: two_corridors()})
+    assert len(a.swarms) == 2
+    again = stats([0, *AHEAD], [-1] + [0] * 5 + [4] * 5, None, {0: 0.8, 4: 0.9})
+    a.params = replace(P, th_b=len(AHEAD) + 1, th_i=2)
+    for t in range(2 * T, P.cooldown + T, T):
+        assert a.step(t, heard(t), {0: again}) == [], t
+    events = a.step(T + P.cooldown, heard(T + P.cooldown), {0: again})
+    assert [e.kind for e in events] == ["branch"]
+
+
+# -- maintain ----------------------------------------------------------------------------------
+
+
+def test_lost_robots_leave_and_a_lost_leader_is_replaced_by_the_best_scored():
+    a = agent([(0, 0, list(range(10)))], params=replace(P, branching=False))
+    t = 100
+    c = heard(t)
+    c.heard[[0, 4]] = t - P.lost_after - 1  # the leader and robot 4 went silent
+    c.heard[5] = t - P.lost_after  # just within the limit: still in
+    scores = [0.5] * 10
+    scores[7] = 0.9
+    events = a.step(t, c, {0: stats(range(10), scores=scores)})
+    check_table(a)
+    assert table(a) == {0: (7, [1, 2, 3, 5, 6, 7, 8, 9])}
+    assert [e.kind for e in events] == ["lost", "leader"]
+    assert "[0, 4]" in events[0].detail and "robot 7 leads" in events[1].detail
+
+
+def test_a_swarm_whose_members_are_all_lost_dissolves():
+    a = agent([(0, 0, list(range(10))), (1, 10, [10, 11, 12, 13])])
+    t = 100
+    c = heard(t)
+    c.heard[10:14] = 0
+    events = a.step(t, c, {})
+    assert sorted(a.swarms) == [0]
+    assert [e.kind for e in events] == ["lost", "dissolve"]
+
+
+def test_lone_robot_in_contact_joins_and_a_far_one_does_not():
+    a = agent([(0, 0, list(range(10)))], params=replace(P, branching=False))
+    c = heard(T)
+    contact(c, 12, 0, T - 1, 0.5)
+    contact(c, 13, 0, T - 1, P.contact_range + 0.5)
+    events = a.step(T, c, {})
+    assert table(a) == {0: (0, [*range(10), 12])}
+    assert [(e.kind, e.swarm) for e in events] == [("join", 0)]
+    assert "robot 12" in events[0].detail
+
+
+def test_a_lost_robot_does_not_rejoin():
+    a = agent([(0, 0, list(range(10)))])
+    t = 100
+    c = heard(t)
+    c.heard[12] = 0
+    contact(c, 12, 0, t - 1, 0.5)
+    a.step(t, c, {})
+    assert 12 not in a.swarms[0].members
+
+
+def test_random_method_starts_with_no_swarm_and_nobody_joins():
+    a = SystemAgent.start(P, N_ROBOTS, K, formation=False)
+    c = heard(T)
+    contact(c, 3, 4, T - 1, 0.2)
+    assert a.step(T, c, {}) == [] and a.swarms == {}
+
+
+# -- invariants under random inputs ------------------------------------------------------------
+
+
+@st.composite
+def scenarios(draw):
+    n = draw(st.integers(4, 14))
+    steps = draw(st.integers(5, 25))
+    seed = draw(st.integers(0, 2**32 - 1))
+    params = replace(P, th_b=draw(st.integers(3, 8)), th_i=draw(st.integers(0, 2)),
+                     cooldown=draw(st.sampled_from([0, 10, 30])), decision_period=10,
+                     stuck_steps=draw(st.sampled_from([0, 20])),
+                     lost_after=draw(st.sampled_from([10, 30])))
+    return n, steps, seed, params
+
+
+@settings(max_examples=60, deadline=None)
+@given(scenarios())
+def test_random_decisions_keep_one_leader_per_swarm_and_one_swarm_per_robot(scenario):
+    n, steps, seed, params = scenario
+    rng = np.random.default_rng(seed)
+    a = SystemAgent.start(params, n, K)
+    c = Contacts.new(n)
+    seen_ids = set(a.swarms)
+    for k in range(1, steps + 1):
+        t = k * params.decision_period
+        alive = rng.uniform(size=n) < 0.75
+        c.heard[alive] = t - 1
+        for _ in range(rng.integers(0, 2 * n)):
+            x, y = rng.integers(0, n, 2)
+            if x != y:
+                contact(c, x, y, t - int(rng.integers(1, 60)), float(rng.uniform(0, 3)))
+        st_ = {}
+        for sid, s in a.swarms.items():
+            members = list(s.members)
+            if rng.uniform() < 0.3 and members:  # stale statistics: an older member list
+                members = members[: max(1, len(members) - 1)]
+            ss = rng.uniform(-0.5, 1.5, K)
+            ss[rng.uniform(size=K) < 0.3] = np.nan
+            st_[sid] = SwarmStats(t - 1, np.array(members, np.int64),
+                                  rng.integers(-1, K, len(members)),
+                                  rng.uniform(-1, 2, len(members)), ss,
+                                  float(rng.uniform(-0.5, 1.0)))
+        before = set(a.swarms)
+        events = a.step(t, c, st_)
+        check_table(a)
+        for e in events:
+            assert e.step == t
+            assert e.kind in ("lost", "leader", "dissolve", "join", "merge", "branch",
+                              "failover")
+            if e.kind == "branch":
+                assert e.swarm not in seen_ids  # a fresh, never used swarm id
+                assert len(a.swarms[e.swarm].members) > params.th_i
+        new_ids = set(a.swarms) - before
+        assert not new_ids & seen_ids
+        seen_ids |= new_ids
