@@ -1,0 +1,154 @@
+"""The two in-process runners: determinism, and fast path == roles with message semantics.
+
+The fast path (:class:`runtime.fast.FastRunner`) steps all robots / swarm agents / system
+agents of many worlds with one kernel call per level; the in-process runner
+(:class:`runtime.inproc.InprocRunner`) steps every role as an object over a message log. For
+the same config and seed they must give the same trajectory, step for step.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from runtime.config import from_dict
+from runtime.fast import FastRunner
+from runtime.inproc import InprocRunner
+from runtime.record import EpisodeRecord
+from sim.maps import builtin_map
+
+IMPAIRED = [{"loss": 0.3}, {"delay": 3}]
+
+
+def config(method: str = "B", env: str = "A", robots: int = 20, seed: int = 3, **sections):
+    return from_dict({"run": {"method": method, "env": env, "robots": robots, "seed": seed},
+                      **sections})
+
+
+def fast(cfg, steps: int, seeds=None, fail: dict[int, list[int]] | None = None):
+    runner = FastRunner(cfg, builtin_map(cfg.run.env), seeds or [cfg.run.seed])
+    for t in range(steps):
+        for r in (fail or {}).get(t, []):
+            for w in range(runner.world.n_worlds):
+                runner.world.fail(w, r)
+        runner.step()
+    return runner.records
+
+
+def inproc(cfg, steps: int, fail: dict[int, list[int]] | None = None) -> EpisodeRecord:
+    runner = InprocRunner(cfg, builtin_map(cfg.run.env))
+    for t in range(steps):
+        for r in (fail or {}).get(t, []):
+            runner.world.fail(0, r)
+        runner.step()
+    return runner.record
+
+
+def assert_same(a: EpisodeRecord, b: EpisodeRecord) -> None:
+    """Identical trajectories: positions, swarm membership and leaders at every step."""
+    assert len(a.positions) == len(b.positions)
+    pa, pb = np.array(a.positions), np.array(b.positions)
+    if not np.array_equal(pa, pb):
+        step = int(np.flatnonzero((pa != pb).any(axis=(1, 2)))[0])
+        pytest.fail(f"positions differ from step {step} on")
+    assert a.explored == b.explored
+    assert np.array_equal(np.array(a.swarm_ids), np.array(b.swarm_ids))
+    assert np.array_equal(np.array(a.leaders), np.array(b.leaders))
+    assert [(e["step"], e["kind"], e["swarm"], e["detail"]) for e in a.events] == \
+        [(e["step"], e["kind"], e["swarm"], e["detail"]) for e in b.events]
+
+
+def kinds(rec: EpisodeRecord) -> list[str]:
+    return [e["kind"] for e in rec.events]
+
+
+@pytest.fixture(scope="module")
+def method_b_fast() -> EpisodeRecord:
+    return fast(config("B"), 400)[0]
+
+
+@pytest.fixture(scope="module")
+def method_b_inproc() -> EpisodeRecord:
+    return inproc(config("B"), 400)
+
+
+# -- determinism ------------------------------------------------------------------------------
+
+
+def test_fast_path_is_deterministic(method_b_fast):
+    assert_same(fast(config("B"), 400)[0], method_b_fast)
+    assert method_b_fast.explored[-1] > method_b_fast.explored[0]
+
+
+def test_inproc_is_deterministic():
+    cfg = config("B", robots=12)
+    assert_same(inproc(cfg, 150), inproc(cfg, 150))
+
+
+def test_another_seed_gives_another_trajectory(method_b_fast):
+    other = fast(config("B", seed=4), 400)[0]
+    assert not np.array_equal(np.array(other.positions), np.array(method_b_fast.positions))
+
+
+# -- fast path == roles ------------------------------------------------------------------------
+
+
+def test_fast_equals_inproc_method_a():
+    cfg = config("A", env="B", robots=10, seed=1)
+    a, b = fast(cfg, 200)[0], inproc(cfg, 200)
+    assert_same(a, b)
+    assert kinds(a) == []  # Method A never restructures
+    assert set(np.unique(np.array(a.swarm_ids))) == {0}
+
+
+def test_fast_equals_inproc_method_b_with_branches(method_b_fast, method_b_inproc):
+    assert_same(method_b_fast, method_b_inproc)
+    assert "branch" in kinds(method_b_fast)  # the comparison covers restructuring
+    assert len(set(method_b_fast.swarm_ids[-1].tolist())) >= 2
+
+
+def test_fast_equals_inproc_when_robots_fail():
+    cfg = config("B", robots=20)
+    fail = {60: [0, 7]}  # the leader of the first swarm and a follower stop working
+    a, b = fast(cfg, 200, fail=fail)[0], inproc(cfg, 200, fail=fail)
+    assert_same(a, b)
+    assert {"lost", "leader"} <= set(kinds(a))
+
+
+def test_batched_worlds_equal_each_seed_run_alone():
+    cfg = config("B", robots=20)
+    seeds = [1, 2, 5]
+    together = fast(cfg, 250, seeds)
+    for seed, rec in zip(seeds, together, strict=True):
+        alone = fast(cfg, 250, [seed])[0]
+        assert rec.seed == seed
+        assert_same(rec, alone)
+    assert len({tuple(r.explored) for r in together}) == len(seeds)
+
+
+# -- impairment ---------------------------------------------------------------------------------
+
+
+def test_impaired_inproc_runs_is_deterministic_and_differs(method_b_inproc):
+    cfg = config("B", impairment=IMPAIRED)
+    assert cfg.impairment == tuple(IMPAIRED)
+    a, b = inproc(cfg, 150), inproc(cfg, 150)
+    assert_same(a, b)
+    assert a.explored[-1] > a.explored[0]
+    clean = np.array(method_b_inproc.positions[: len(a.positions)])
+    assert not np.array_equal(np.array(a.positions), clean)
+
+
+# -- the random-walk reference ------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("runner", ["fast", "inproc"])
+def test_method_random_has_no_swarm(runner):
+    cfg = config("random", robots=8)
+    rec = fast(cfg, 120)[0] if runner == "fast" else inproc(cfg, 120)
+    assert (np.array(rec.swarm_ids) == -1).all()
+    assert not np.array(rec.leaders).any()
+    assert rec.events == []
+    moved = np.hypot(*(rec.positions[-1] - rec.positions[0]).T)
+    assert (moved > 0.05).sum() >= 6  # every robot walks on its own
+    assert rec.explored[-1] > rec.explored[0]
