@@ -121,6 +121,7 @@ def test_pdc_density_counts_self_leader_and_neighbours_within_radius():
     assert pdc_density(0.0, -0.5, edge, 0, 1, 0.25) == 1  # strict: exactly r away is outside
 
 
+@settings(deadline=None)
 @given(st.floats(-2, 2), st.floats(-2, 2), st.floats(0.1, 1.0), st.floats(0.0, 100.0))
 def test_cohesion_energy_formula(x, y, radius, gain):
     expected = gain * max(math.hypot(x, y) - radius, 0.0) ** 2

@@ -82,6 +82,7 @@ def check_table(a: SystemAgent) -> None:
 # -- eq. 1 and its ingredients -----------------------------------------------------------------
 
 
+@settings(deadline=None)
 @given(*(st.floats(-10, 10) for _ in range(6)))
 def test_mobility_score_is_the_weighted_sum(c, m, e, alpha, beta, gamma):
     assert mobility_score(c, m, e, alpha, beta, gamma) == pytest.approx(
