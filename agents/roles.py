@@ -211,6 +211,10 @@ class SystemAgentRole:
                                        self.cfg.formation)
         self.contacts = Contacts.new(n)
 
+    def resume(self, t: int, reports: dict[int, Message], live_agents: set[int]) -> None:
+        """Started mid-run: rebuild the swarm table from what the robots report."""
+        self.agent.restore(t, _resume_entries(reports, live_agents))
+
     def step(self, t: int, reports: dict[int, Message], stats: dict[int, Message],
              live_agents: set[int] | None = None) -> Message:
         """Plan of step t from the latest visible reports and statistics."""
@@ -226,6 +230,21 @@ class SystemAgentRole:
         events = self.agent.step(t, self.contacts, {sid: _stats(m) for sid, m in stats.items()},
                                  live_agents)
         return {"step": t, "swarms": self.agent.plan(), "events": [e.as_dict() for e in events]}
+
+
+def _resume_entries(reports: dict[int, Message], live: set[int]) -> list[Message]:
+    """A swarm table rebuilt from the robots' beliefs (for a system agent restarted mid-run)."""
+    groups: dict[int, Message] = {}
+    for rid, r in sorted(reports.items()):
+        if r["swarm"] >= 0:
+            g = groups.setdefault(r["swarm"], {"swarm": r["swarm"], "leader": r["leader"],
+                                               "members": []})
+            g["members"].append(rid)
+    agents = sorted(live)
+    entries = [groups[sid] for sid in sorted(groups)]
+    for i, e in enumerate(entries):
+        e["agent"] = agents[i] if i < len(agents) else 0
+    return entries
 
 
 def _stats(msg: Message) -> SwarmStats:

@@ -138,10 +138,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_runtime_commands(sub) -> None:
-    try:
-        from runtime.processes import add_commands
-    except ImportError:
-        return
+    from runtime.processes import add_commands
+
     add_commands(sub, _add_run_options)
 
 

@@ -149,7 +149,7 @@ def _check_value(section: str, key: str, value: Any, default: Any) -> Any:
     elif isinstance(default, str) and not isinstance(value, str):
         raise ConfigError(f"{where} must be a string, got {value!r}")
     lo, hi = _BOUNDS.get((section, key), (None, None))
-    if lo is not None and value < lo or hi is not None and value > hi:
+    if (lo is not None and value < lo) or (hi is not None and value > hi):
         raise ConfigError(f"{where} = {value!r} is out of range [{lo}, {hi}]")
     choices = _CHOICES.get((section, key))
     if choices and value not in choices:
@@ -196,12 +196,12 @@ def from_dict(data: dict[str, Any], base: RunConfig | None = None) -> RunConfig:
 
 
 def _impairment(rules: Any) -> tuple[dict, ...]:
-    from runtime.impairment import validate_rules
+    from runtime.impairment import parse_rules
 
     if not isinstance(rules, list):
         raise ConfigError(f"[[impairment]] must be a list of tables, got {rules!r}")
     try:
-        validate_rules(rules)
+        parse_rules(rules)
     except ValueError as err:
         raise ConfigError(f"[[impairment]]: {err}") from err
     return tuple(dict(r) for r in rules)

@@ -91,3 +91,14 @@ class View:
         stamp = needed_stamp(self.model, published, key, self.receiver, t,
                              now["step"] if now is not None else -1, self.depth)
         return stamp if stamp is not None and not have(key, stamp) else None
+
+
+def account(links, model: ImpairmentModel | None, published: Published, key: str,
+            receiver: str, t: int) -> None:
+    """Count the copy of ``key`` stamped t-1 for ``receiver``: delivered or dropped."""
+    if t < 1 or not published.has(key, t - 1):
+        return
+    if model is None or not model.rules or model.visible_from(key, receiver, t - 1) is not None:
+        links.add_key(key, "delivered")
+    else:
+        links.add_key(key, "dropped")

@@ -18,7 +18,7 @@ from agents.individual import LEADER
 from agents.roles import RobotRole, SwarmAgentRole, SystemAgentRole, belief, initial_plan
 from runtime.config import RunConfig
 from runtime.impairment import ImpairmentModel, LinkStats
-from runtime.inbox import Published, View, horizon
+from runtime.inbox import Published, View, account, horizon
 from runtime.keys import Keys
 from runtime.record import EpisodeRecord
 from sim.maps import GridMap
@@ -99,8 +99,8 @@ class InprocRunner:
         return self.views[receiver]
 
     def _see(self, receiver: str, key: str) -> Message | None:
-        msg = self._view(receiver).refresh(key, self.t, self.log.published, self.log.fetch)
-        return msg
+        account(self.links, self.model, self.log.published, key, receiver, self.t)
+        return self._view(receiver).refresh(key, self.t, self.log.published, self.log.fetch)
 
     def step(self) -> None:
         """One lockstep step of every role."""

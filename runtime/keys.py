@@ -95,8 +95,8 @@ ROUTES: dict[str, Route] = {
               "swarm_stats", "radio", "one swarm's statistics for the system agent"),
         Route("plan", "radio/system/plan", ("system-agent",), ("robot", "swarm-agent"),
               "plan", "radio", "swarm memberships and branch/merge events"),
-        Route("telemetry", "telemetry/<topic>", ("sim", *_AGENTS), ("telemetry",), None,
-              "telemetry", "free-form telemetry; schema owned by runtime/telemetry"),
+        Route("telemetry", "telemetry/<topic>", ("sim",), ("telemetry",), "frame", "telemetry",
+              "telemetry/frame (a 'frame' per step) and telemetry/event (an 'event' each)"),
         Route("admin", "admin/<topic>", ("operator",), ("sim", *_AGENTS), "fault", "admin",
               "fault commands and show requests"),
     )

@@ -1,0 +1,286 @@
+"""``swarmrt up`` (and ``run --mode distributed``): the local swarm of processes.
+
+Starts a Zenoh router on a free 127.0.0.1 port, the sim, the system agent, the swarm-agent
+pool (one more than the most swarms, so a standby can take over), N robot processes and the
+telemetry bridge, each with its own log in ``OUT/logs/``; waits for the episode to end; and
+shuts everything down: at the end, on Ctrl-C, and when the sim or the router dies. When
+another child dies the launcher says which role and where its log is; the run goes on
+(failover), and with ``restart_crashed`` the role is started again.
+
+``OUT/run.json`` names the run's endpoint and id, so ``swarmrt fault --run OUT`` can reach
+it while it runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from runtime.config import RunConfig, load
+from runtime.outputs import write_atomic
+
+STOP_GRACE = 5.0
+
+
+@dataclass
+class Child:
+    """One role process."""
+
+    role: str
+    argv: list[str]
+    log_path: Path
+    proc: subprocess.Popen | None = None
+    restarts: int = 0
+    reported: bool = False
+
+
+@dataclass
+class Launcher:
+    """Starts, watches and stops the processes of one distributed run."""
+
+    cfg: RunConfig
+    out_dir: Path
+    rerun: str = "save"
+    url: str | None = None
+    run_id: str = field(default_factory=lambda: f"run-{uuid.uuid4().hex[:8]}")
+    children: dict[str, Child] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        from runtime.bus import free_tcp_endpoint
+
+        self.endpoint = free_tcp_endpoint()
+        self.logs = self.out_dir / "logs"
+        self.config_path = self.out_dir / "config.json"
+        self.pool = self.cfg.system.swarm_agents + 1
+
+    # -- processes ------------------------------------------------------------------------
+
+    def _base(self, command: str) -> list[str]:
+        return [sys.executable, "-m", "runtime.cli", command]
+
+    def _connect(self) -> list[str]:
+        return ["--connect", self.endpoint, "--run-id", self.run_id,
+                "--config", str(self.config_path)]
+
+    def _plan_children(self) -> None:
+        add = self._add
+        add("router", [*self._base("router"), "--listen", self.endpoint])
+        add("sim", self._base("sim") + self._connect() + ["--out", str(self.out_dir),
+                                                          "--pool", str(self.pool)])
+        add("system-agent", self._base("system-agent") + self._connect())
+        for k in range(self.pool):
+            add(f"swarm-agent-{k}", self._base("swarm-agent") + self._connect()
+                + ["--index", str(k)])
+        for i in range(self.cfg.run.robots):
+            add(f"robot-{i}", self._base("robot") + self._connect() + ["--id", str(i)])
+        if self.rerun != "off":
+            argv = self._base("telemetry") + self._connect() + ["--out", str(self.out_dir),
+                                                                 "--rerun", self.rerun]
+            if self.url:
+                argv += ["--url", self.url]
+            add("telemetry", argv)
+
+    def _add(self, role: str, argv: list[str]) -> None:
+        self.children[role] = Child(role, argv, self.logs / f"{role}.log")
+
+    def _start(self, child: Child) -> None:
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        mode = "ab" if child.restarts else "wb"
+        log = open(child.log_path, mode)  # noqa: SIM115 - the child owns it from here
+        child.proc = subprocess.Popen(child.argv, stdout=log, stderr=subprocess.STDOUT, env=env,
+                                      stdin=subprocess.DEVNULL, start_new_session=True)
+        log.close()
+
+    # -- the run --------------------------------------------------------------------------
+
+    def run(self) -> dict[str, Any]:
+        """Run the episode; returns result.json's content."""
+        from runtime.bus import wait_listening
+
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self.logs.mkdir(exist_ok=True)
+        write_atomic(self.config_path, json.dumps(self.cfg.to_dict(), indent=2) + "\n")
+        (self.out_dir / "result.json").unlink(missing_ok=True)
+        warm_up(self.cfg)
+        self._plan_children()
+        started = time.perf_counter()
+        try:
+            self._start(self.children["router"])
+            wait_listening(self.endpoint, timeout=10.0)
+            for child in self.children.values():
+                if child.proc is None:
+                    self._start(child)
+            write_atomic(self.out_dir / "run.json", json.dumps({
+                "run_id": self.run_id, "endpoint": self.endpoint, "launcher_pid": os.getpid(),
+                "roles": sorted(self.children)}, indent=2) + "\n")
+            code = self._watch()
+        finally:
+            self._stop_all()
+        result_path = self.out_dir / "result.json"
+        if not result_path.exists():
+            raise RuntimeError(f"the sim wrote no result (exit code {code}); see "
+                               f"{self.children['sim'].log_path}")
+        result = json.loads(result_path.read_text())
+        if code != 0:
+            raise RuntimeError(f"the sim exited with code {code}; partial results in "
+                               f"{self.out_dir}; see {self.children['sim'].log_path}")
+        result["launcher_seconds"] = round(time.perf_counter() - started, 2)
+        return result
+
+    def _watch(self) -> int:
+        """Poll the children until the sim exits; report (and maybe restart) crashed roles."""
+        sim = self.children["sim"]
+        router = self.children["router"]
+        while True:
+            code = sim.proc.poll()
+            if code is not None:
+                return code
+            if router.proc.poll() is not None:
+                print(f"swarmrt: the router died (exit {router.proc.returncode}); stopping. "
+                      f"See {router.log_path}", file=sys.stderr)
+                return 1
+            for child in self.children.values():
+                self._check_child(child)
+            time.sleep(0.1)
+
+    def _check_child(self, child: Child) -> None:
+        if child.role in ("sim", "router") or child.proc is None:
+            return
+        code = child.proc.poll()
+        if code is None or child.reported:
+            return
+        print(f"swarmrt: {child.role} exited with code {code}; see {child.log_path}",
+              file=sys.stderr)
+        if self.cfg.runtime.restart_crashed and code != 0:
+            child.restarts += 1
+            print(f"swarmrt: restarting {child.role} (restart {child.restarts})",
+                  file=sys.stderr)
+            self._start(child)
+        else:
+            child.reported = True
+
+    def _stop_all(self) -> None:
+        """Let the telemetry finish its file, then stop everyone (TERM, then KILL)."""
+        tele = self.children.get("telemetry")
+        if tele is not None and tele.proc is not None:
+            _wait(tele.proc, 15.0)
+        order = [c for c in self.children.values() if c.role != "router"]
+        order.append(self.children["router"]) if "router" in self.children else None
+        for child in order:
+            if child.proc is not None and child.proc.poll() is None:
+                _signal(child.proc, signal.SIGTERM)
+        deadline = time.monotonic() + STOP_GRACE
+        for child in order:
+            if child.proc is not None:
+                _wait(child.proc, max(0.0, deadline - time.monotonic()))
+                if child.proc.poll() is None:
+                    _signal(child.proc, signal.SIGKILL)
+                    child.proc.wait()
+
+
+def _signal(proc: subprocess.Popen, sig: int) -> None:
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(proc.pid, sig)
+
+
+def _wait(proc: subprocess.Popen, timeout: float) -> None:
+    with contextlib.suppress(subprocess.TimeoutExpired):
+        proc.wait(timeout=timeout)
+
+
+def warm_up(cfg: RunConfig) -> None:
+    """Compile (or load) every numba kernel once here, so the children find them cached."""
+    from runtime.fast import FastRunner
+    from sim.maps import resolve_env
+
+    FastRunner(cfg, resolve_env(cfg.run.env), [cfg.run.seed], record=False).run(2)
+
+
+def run_distributed(cfg: RunConfig, out_dir: Path, rerun: str = "save",
+                    url: str | None = None) -> dict[str, Any]:
+    """One distributed episode; returns result.json's content."""
+    return Launcher(cfg, Path(out_dir), rerun=rerun or "save", url=url).run()
+
+
+# -- command line -----------------------------------------------------------------------------
+
+
+def cmd_up(args: argparse.Namespace) -> int:
+    """``swarmrt up``: run the local swarm of processes."""
+    from runtime.cli import _run_overrides, _summary
+
+    overrides = _run_overrides(args)
+    overrides.setdefault("run", {})["mode"] = "distributed"
+    cfg = load(args.config, overrides)
+    result = run_distributed(cfg, args.out, rerun=args.rerun or cfg.telemetry.rerun,
+                             url=args.url)
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(_summary(result, args.out))
+        print(f"  {result['steps_per_second']} steps/s; logs in {args.out}/logs/")
+    return 0
+
+
+def cmd_fault(args: argparse.Namespace) -> int:
+    """``swarmrt fault``: change the radio impairment of a running run, live."""
+    from runtime import codec
+    from runtime.bus import ZenohBus
+    from runtime.keys import Keys
+
+    info_path = args.run / "run.json"
+    try:
+        info = json.loads(info_path.read_text())
+    except (OSError, ValueError):
+        raise ValueError(f"no running run at {args.run} ({info_path} missing or unreadable); "
+                         "start one with `swarmrt up --out DIR`") from None
+    fault_args: dict[str, Any] = {}
+    for name in ("loss", "delay", "jitter"):
+        value = getattr(args, name)
+        if value is not None:
+            fault_args[name] = value
+    if args.between:
+        fault_args["between"] = args.between
+    if args.keys:
+        fault_args["keys"] = args.keys
+    if args.duration is not None:
+        fault_args["duration"] = args.duration
+    bus = ZenohBus(info["endpoint"])
+    try:
+        payload = codec.encode("fault", step=0, action=args.action, args=fault_args)
+        bus.publish(Keys(info["run_id"]).admin("fault"), payload)
+        time.sleep(0.2)
+    finally:
+        bus.close()
+    print(f"fault {args.action} {json.dumps(fault_args)} sent to run {info['run_id']}")
+    return 0
+
+
+def add_launcher_commands(sub, add_run_options) -> None:
+    """Register ``swarmrt up`` and ``swarmrt fault``."""
+    p = sub.add_parser("up", help="run a local swarm of processes over Zenoh")
+    add_run_options(p)
+    p.set_defaults(func=cmd_up)
+
+    p = sub.add_parser("fault", help="inject or heal a radio fault in a running run")
+    p.add_argument("action", choices=("loss", "delay", "partition", "heal"))
+    p.add_argument("--run", type=Path, default=Path("results/latest"),
+                   help="the run's output directory (holds run.json)")
+    p.add_argument("--loss", type=float, help="drop probability (action loss)")
+    p.add_argument("--delay", type=int, help="extra steps (action delay)")
+    p.add_argument("--jitter", type=int, help="uniform extra 0..J steps (action delay)")
+    p.add_argument("--between", nargs=2, metavar=("A", "B"),
+                   help="two endpoint groups, e.g. swarm-agent/2 system")
+    p.add_argument("--keys", nargs="+", help="key patterns, e.g. radio/robot/*/report")
+    p.add_argument("--duration", type=int, help="steps until the fault heals itself")
+    p.set_defaults(func=cmd_fault)

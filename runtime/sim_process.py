@@ -1,0 +1,388 @@
+"""``swarmrt sim``: the simulator process, owner of the physical world and of the clock.
+
+Per step t it publishes every alive robot's observation and clock(t), then waits for each
+alive robot's command and for the plan and the swarm agents' ``done`` of step t, applies the
+commands, and records the step. Robots join by asking for an id; a robot whose process dies
+(its liveliness token vanishes) is marked failed and stays where it is; a restarted robot
+process may claim a failed id back. Live faults from ``swarmrt fault`` arrive on the admin
+key and are relayed in the next clock with the step they take effect, so every process
+applies them at the same step. The outputs are written at the end, and a checkpoint of them
+every ``checkpoint_every`` steps, so a killed run leaves partial results.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agents.individual import LEADER
+from agents.roles import belief, initial_plan
+from runtime import codec
+from runtime.impairment import LinkStats
+from runtime.inproc import obs_message
+from runtime.node import Message, Node
+from runtime.outputs import write_run
+from runtime.record import EpisodeRecord
+from sim.maps import resolve_env
+from sim.world import IDLE, World
+
+log = logging.getLogger("swarmrt")
+
+CHECKPOINT_EVERY = 100
+FAULT_LEAD = 2
+"""A live fault takes effect this many steps after the step the sim relays it in."""
+
+
+class Simulator:
+    """The sim role: world, joins, lockstep barrier, recording and outputs."""
+
+    def __init__(self, node: Node, out_dir: Path, pool: int) -> None:
+        self.node = node
+        self.cfg = node.cfg
+        self.out_dir = out_dir
+        self.pool = pool
+        self.n = self.cfg.run.robots
+        self.grid = resolve_env(self.cfg.run.env)
+        self.world = World(self.grid, self.n, [self.cfg.run.seed], self.cfg.robot,
+                           self.cfg.sensors)
+        self.record = EpisodeRecord(self.grid.name, self.cfg.run.method, "distributed",
+                                    self.cfg.run.seed, self.n, self.grid.n_explorable)
+        self.lock = threading.Lock()
+        self.joined: dict[str, int] = {}
+        self.robot_alive: set[int] = set()
+        self.agents_alive: set[str] = set()
+        self.system_alive = False
+        self.faults: list[Message] = []
+        self.pending_faults: list[Message] = []
+        self.role_stats: dict[str, Message] = {}
+        self.failed: set[int] = set()
+        self.plan = initial_plan(self.cfg)
+        self.sim_events: list[dict[str, Any]] = []
+        self.wait_lost = LinkStats()
+        self.telemetry_sent = np.zeros(self.grid.rows * self.grid.cols, dtype=bool)
+        self._subscribe()
+
+    def _subscribe(self) -> None:
+        node, k = self.node, self.node.keys
+        node.body_bus.subscribe(k.join(), self._on_join)
+        node.subscribe(k.all_cmds(), "cmd")
+        node.subscribe(k.plan(), "plan")
+        node.subscribe_all(k.all_done(), node.mail.handler("done"))
+        node.subscribe_all(k.all_role_stats(), self._on_stats)
+        node.subscribe_all(k.admin("fault"), self._on_fault)
+        node.body_bus.watch_alive(k.all_alive(), lambda key, up: self._on_alive(key, up, "body"))
+        node.radio_bus.watch_alive(k.all_alive(),
+                                   lambda key, up: self._on_alive(key, up, "radio"))
+
+    # -- handlers (bus threads) -----------------------------------------------------------
+
+    def _on_join(self, key: str, payload: bytes) -> None:
+        msg = self.node.rejections.decode("sim", key, payload, "join")
+        if msg is None:
+            return
+        with self.lock:
+            rid = self.joined.get(msg["nonce"])
+            if rid is None:
+                rid = self._grant(msg["want"])
+                if rid is None:
+                    log.warning("join %s refused: all %d robot ids are taken", msg["nonce"],
+                                self.n)
+                    return
+                self.joined[msg["nonce"]] = rid
+        self.node.body_bus.publish(self.node.keys.join_ack(msg["nonce"]),
+                              codec.encode("join_ack", step=0, nonce=msg["nonce"], robot=rid))
+
+    def _grant(self, want: int) -> int | None:
+        taken = set(self.joined.values()) - self.failed
+        if 0 <= want < self.n and want not in taken:
+            choice = want
+        else:
+            free = [i for i in range(self.n) if i not in taken]
+            if not free:
+                return None
+            choice = free[0]
+        if choice in self.failed:
+            self.failed.discard(choice)
+            self.world.alive[0, choice] = True
+            self._event("rejoin", -1, f"robot {choice} restarted and rejoined its body")
+        return choice
+
+    def _on_alive(self, key: str, alive: bool, link: str) -> None:
+        """Robots count as alive by their body link; agents by their radio link."""
+        role = key.split("/alive/", 1)[-1]
+        with self.lock:
+            if role.startswith("robot/"):
+                if link != "body":
+                    return
+                rid = int(role.split("/")[1])
+                if alive:
+                    self.robot_alive.add(rid)
+                else:
+                    self.robot_alive.discard(rid)
+            elif link != "radio":
+                return
+            elif role.startswith("swarm-agent/"):
+                (self.agents_alive.add if alive else self.agents_alive.discard)(role)
+            elif role == "system-agent":
+                self.system_alive = alive
+
+    def _on_stats(self, key: str, payload: bytes) -> None:
+        msg = self.node.rejections.decode("sim", key, payload, "role_stats")
+        if msg is not None:
+            with self.lock:
+                self.role_stats[msg["role"]] = msg
+
+    def _on_fault(self, key: str, payload: bytes) -> None:
+        msg = self.node.rejections.decode("sim", key, payload, "fault")
+        if msg is None:
+            return
+        with self.lock:
+            self.pending_faults.append({"action": msg["action"], "args": msg["args"]})
+
+    # -- the episode ----------------------------------------------------------------------
+
+    def wait_ready(self) -> None:
+        """Wait until every robot, the system agent and the pool are up."""
+        deadline = time.monotonic() + self.cfg.runtime.ready_timeout
+        while time.monotonic() < deadline:
+            with self.lock:
+                ready = (len(self.robot_alive) >= self.n and self.system_alive
+                         and len(self.agents_alive) >= self.pool)
+            if ready:
+                return
+            time.sleep(0.05)
+        with self.lock:
+            raise TimeoutError(
+                f"not ready after {self.cfg.runtime.ready_timeout:.0f} s: "
+                f"{len(self.robot_alive)}/{self.n} robots, system agent "
+                f"{'up' if self.system_alive else 'missing'}, "
+                f"{len(self.agents_alive)}/{self.pool} swarm agents")
+
+    def run(self) -> dict[str, Any]:
+        """The whole episode; returns the result summary."""
+        self.wait_ready()
+        self.started = time.perf_counter()
+        self._snapshot()
+        reported: list[int] = []
+        swarms: list[int] = []
+        planned = False
+        for t in range(self.cfg.run.steps):
+            self._mark_failed(t)
+            alive = [i for i in range(self.n) if self.world.alive[0, i]]
+            self._publish_step(t, alive, reported, swarms, planned)
+            reported, swarms, planned = self._collect(t, alive)
+            self._apply(t, alive)
+            self._snapshot()
+            if (t + 1) % CHECKPOINT_EVERY == 0:
+                self._write(partial=True)
+        self._finish(self.cfg.run.steps, reported, swarms, planned)
+        return self._write(partial=False)
+
+    def _mark_failed(self, t: int) -> None:
+        with self.lock:
+            gone = [i for i in range(self.n)
+                    if self.world.alive[0, i] and i not in self.robot_alive]
+            for rid in gone:
+                self.world.fail(0, rid)
+                self.failed.add(rid)
+                self._event("failed", -1, f"robot {rid}'s process is gone at step {t}; "
+                            "it stays where it is")
+
+    def _publish_step(self, t: int, alive: list[int], reported: list[int], swarms: list[int],
+                      planned: bool) -> None:
+        obs = self.world.last_obs
+        for rid in alive:
+            self.node.publish(self.node.keys.obs(rid), "obs", obs_message(obs, 0, rid, t))
+        with self.lock:
+            new, self.pending_faults = self.pending_faults, []
+        for f in new:
+            self._relay_fault(t + FAULT_LEAD, f["action"], dict(f["args"]))
+        self.node.publish_all(self.node.keys.clock(), "clock", {
+            "step": t, "alive": alive, "reported": reported, "swarms": swarms,
+            "planned": planned, "faults": list(self.faults), "final": False})
+
+    def _relay_fault(self, step: int, action: str, args: dict[str, Any]) -> None:
+        """Check a live fault on the sim's own model and relay it in the clocks from now on."""
+        duration = args.pop("duration", None)
+        if duration is not None:
+            args["to_step"] = step + int(duration)
+        fault = {"step": step, "action": action, "args": args}
+        try:
+            self.node.model.apply_fault(fault)
+        except ValueError as err:
+            self.node.rejections.record("sim", codec.Rejected("schema", str(err)), "admin/fault")
+            return
+        self.faults.append(fault)
+        self._event("fault", -1, f"{action} {json.dumps(args, sort_keys=True)} from step {step}")
+
+    def _collect(self, t: int, alive: list[int]) -> tuple[list[int], list[int], bool]:
+        """Wait for this step's commands, plan and done messages (or their timeout)."""
+        k, mail = self.node.keys, self.node.mail
+        mail.step = t
+
+        def agents_done() -> list[str]:
+            with self.lock:
+                live = sorted(self.agents_alive)
+            return [a for a in live if not mail.has(k.done(a), t)]
+
+        def complete() -> bool:
+            robots = all(mail.has(k.cmd(r), t) or r not in self.robot_alive for r in alive)
+            plan = mail.has(k.plan(), t) or not self.system_alive
+            return robots and plan and not agents_done()
+
+        if not mail.wait(complete, self.cfg.runtime.step_timeout):
+            self._count_timeouts(t, alive, agents_done())
+        reported = [r for r in alive if mail.has(k.cmd(r), t)]
+        swarms = sorted({s for a in self._done_roles(t)
+                         for s in mail.get(k.done(a), t)["swarms"]})
+        plan = mail.get(k.plan(), t)
+        if plan is not None:
+            self.plan = plan
+            self.record.events.extend(plan["events"])
+        return reported, swarms, plan is not None
+
+    def _done_roles(self, t: int) -> set[str]:
+        prefix = self.node.keys.done("x")[: -len("x")]
+        return {key[len(prefix):] for key, by in self.node.mail.store.items()
+                if key.startswith(prefix) and t in by}
+
+    def _count_timeouts(self, t: int, alive: list[int], late_agents: list[str]) -> None:
+        k, mail = self.node.keys, self.node.mail
+        late = [r for r in alive if not mail.has(k.cmd(r), t)]
+        for _ in late:
+            self.wait_lost.add("body", "lost")
+        for _ in late_agents:
+            self.wait_lost.add("control", "lost")
+        if not mail.has(k.plan(), t) and self.system_alive:
+            self.wait_lost.add("radio", "lost")
+        log.warning("step %d: timed out after %.1f s waiting for robots %s, agents %s%s", t,
+                    self.cfg.runtime.step_timeout, late, late_agents,
+                    "" if mail.has(k.plan(), t) else ", the plan")
+
+    def _apply(self, t: int, alive: list[int]) -> None:
+        kind = np.full(self.n, IDLE)
+        value = np.zeros(self.n)
+        target = np.full(self.n, -1)
+        for rid in alive:
+            cmd = self.node.mail.get(self.node.keys.cmd(rid), t)
+            if cmd is not None:
+                kind[rid], value[rid], target[rid] = cmd["kind"], cmd["value"], cmd["uwb_target"]
+        self.world.step(kind[None], value[None], target[None])
+
+    def _snapshot(self) -> None:
+        swarm_ids = np.full(self.n, -1)
+        leaders = np.zeros(self.n, dtype=bool)
+        for i in range(self.n):
+            swarm_ids[i], _, role = belief(self.plan, i)
+            leaders[i] = role == LEADER
+        self.record.snapshot(self.world.explored_counts()[0], self.world.pos[0], swarm_ids,
+                             leaders)
+        self._telemetry()
+
+    def _telemetry(self) -> None:
+        from runtime.telemetry_process import frame_message
+
+        rec = self.record
+        t = rec.steps
+        cells: list[int] = []
+        if t % 10 == 0:
+            mask = self.world.explored[0]
+            cells = np.flatnonzero(mask & ~self.telemetry_sent).tolist()
+            self.telemetry_sent = mask.copy()
+        payload = frame_message(t, self.cfg.robot.dt, self.world, rec,
+                                self.wait_lost.as_dict(), cells)
+        self.node.body_bus.publish(self.node.keys.telemetry("frame"), payload)
+
+    def _event(self, kind: str, swarm: int, detail: str) -> None:
+        step = self.record.steps
+        event = {"step": step, "kind": kind, "swarm": swarm, "detail": detail}
+        self.sim_events.append(event)
+        self.record.events.append(event)
+        from runtime.telemetry_process import event_message
+
+        self.node.body_bus.publish(self.node.keys.telemetry("event"), event_message(event))
+
+    def _finish(self, t: int, reported, swarms, planned) -> None:
+        """Tell every role the episode is over and collect their counters."""
+        self.node.publish_all(self.node.keys.clock(), "clock", {
+            "step": t, "alive": [], "reported": reported, "swarms": swarms,
+            "planned": planned, "faults": list(self.faults), "final": True})
+        deadline = time.monotonic() + 3.0
+        expected = self.n + self.pool + 1
+        while time.monotonic() < deadline:
+            with self.lock:
+                if len(self.role_stats) >= expected:
+                    break
+            time.sleep(0.05)
+
+    def _write(self, partial: bool) -> dict[str, Any]:
+        rec = self.record
+        rec.collisions = int(self.world.collisions[0].sum())
+        links = LinkStats()
+        links.merge(self.node.links)
+        links.merge(self.wait_lost)
+        rejected: dict[str, Any] = {"sim": self.node.rejections.as_dict().get("sim", {})}
+        with self.lock:
+            for role, stats in sorted(self.role_stats.items()):
+                links.merge(_unflat(stats["links"]))
+                rejected[role] = stats["rejected"]
+        rec.extra.update({
+            "links": links.as_dict(), "rejected": rejected, "partial": partial,
+            "failed_robots": sorted(self.failed),
+            "wall_seconds": round(time.perf_counter() - self.started, 3),
+            "steps_per_second": round(rec.steps / max(time.perf_counter() - self.started,
+                                                      1e-9), 1),
+        })
+        return write_run(self.out_dir, self.grid, self.world.explored_mask(0), rec,
+                         self.cfg.to_dict())
+
+
+def _unflat(links: dict[str, int]) -> dict[str, dict[str, int]]:
+    out: dict[str, dict[str, int]] = {}
+    for name, n in links.items():
+        link, _, event = name.partition(".")
+        out.setdefault(link, {})[event] = int(n)
+    return out
+
+
+def run_sim(body: str, radio: str, run_id: str, config: Path, out_dir: Path,
+            pool: int) -> int:
+    """The sim process's main."""
+    from runtime.node import load_run_config
+
+    cfg = load_run_config(config)
+    node = Node("sim", run_id, cfg, body=body, radio=radio)
+    tokens = [bus.declare_alive(node.keys.alive("sim")) for bus in node.buses]
+    sim = Simulator(node, out_dir, pool)
+    try:
+        result = sim.run()
+    finally:
+        for token in tokens:
+            token.close()
+        for bus in node.buses:
+            bus.close()
+    log.info("episode done: R = %.3f after %d steps", result["final_exploration_rate"],
+             result["steps"])
+    return 0
+
+
+def add_sim_command(sub, connect_options) -> None:
+    """Register ``swarmrt sim``."""
+    p: argparse.ArgumentParser = sub.add_parser("sim", help="the simulator process")
+    connect_options(p)
+    p.add_argument("--out", type=Path, required=True, help="output directory")
+    p.add_argument("--pool", type=int, required=True, help="swarm agents to wait for")
+
+    def main(a: argparse.Namespace) -> int:
+        from runtime.processes import _role, endpoints
+
+        return _role("sim", lambda: run_sim(*endpoints(a), a.run_id, a.config, a.out, a.pool))
+
+    p.set_defaults(func=main)
