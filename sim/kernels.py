@@ -78,29 +78,35 @@ def _paths(pos, heading, dist, n_samples):
 
 @nb.njit(cache=True)
 def _conflicts(pos, path, moving, min_gap2):
-    """Drives whose swept samples come closer than 2r to another robot's final place."""
+    """Drives to cancel because their robot would come closer than 2r to another one.
+
+    Drives run at constant speed through the step, so a pair's separation is
+    ``d0 + t * (move_j - move_i)`` for t in [0, 1]. A pair conflicts when, while approaching,
+    its closest separation falls below 2r; a robot following another at the same speed, or
+    moving away from it, never conflicts. Every moving robot of a conflicting pair is
+    cancelled, so the outcome does not depend on robot order.
+    """
     n, s = path.shape[0], path.shape[1]
-    final = pos.copy()
+    move = np.zeros((n, 2))
     for i in range(n):
         if moving[i]:
-            final[i, 0], final[i, 1] = path[i, s - 1, 0], path[i, s - 1, 1]
+            move[i, 0] = path[i, s - 1, 0] - pos[i, 0]
+            move[i, 1] = path[i, s - 1, 1] - pos[i, 1]
     cancel = np.zeros(n, dtype=np.bool_)
     for i in range(n):
-        if not moving[i]:
-            continue
-        for j in range(n):
-            if j == i:
+        for j in range(i + 1, n):
+            if not (moving[i] or moving[j]):
                 continue
-            for k in range(s):
-                dx = path[i, k, 0] - final[j, 0]
-                dy = path[i, k, 1] - final[j, 1]
-                if dx * dx + dy * dy < min_gap2:
-                    cancel[i] = True
-                    if moving[j]:
-                        cancel[j] = True
-                    break
-            if cancel[i]:
-                break
+            px, py = pos[j, 0] - pos[i, 0], pos[j, 1] - pos[i, 1]
+            vx, vy = move[j, 0] - move[i, 0], move[j, 1] - move[i, 1]
+            closing = -(px * vx + py * vy)
+            if closing <= 0.0:
+                continue
+            t = min(closing / (vx * vx + vy * vy), 1.0)
+            dx, dy = px + t * vx, py + t * vy
+            if dx * dx + dy * dy < min_gap2:
+                cancel[i] |= moving[i]
+                cancel[j] |= moving[j]
     return cancel
 
 
@@ -108,9 +114,9 @@ def _conflicts(pos, path, moving, min_gap2):
 def drive_world(pos, heading, dist, blocked, p):
     """Move robots of one world straight by ``dist``; returns the blocked flags.
 
-    A drive is checked at sample points no further apart than the fine grid, so no wall is
-    skipped at any speed. A drive whose swept samples come closer than 2r to another robot's
-    final place is cancelled, on both sides, until no conflict is left; the outcome does not
+    A drive is checked against walls at sample points no further apart than the fine grid, so
+    no wall is skipped at any speed. Drives that would bring two robots closer than 2r on the
+    way (see ``_conflicts``) are cancelled until no conflict is left; the outcome does not
     depend on robot order.
     """
     n = pos.shape[0]
@@ -140,18 +146,45 @@ def drive_world(pos, heading, dist, blocked, p):
 
 
 @nb.njit(cache=True)
+def ray_to_obstacle(occupied, res, x, y, c, s, max_t):
+    """Exact distance along the ray (x, y) + t (c, s) to the first obstacle cell; inf past max_t.
+
+    Walks the grid cell by cell (Amanatides-Woo), so no cell the ray crosses is skipped and
+    the distance is not quantised; outside the map counts as obstacle.
+    """
+    rows, cols = occupied.shape
+    col = int(np.floor(x / res))
+    row = int(np.floor(y / res))
+    step_c, next_c, delta_c = 0, np.inf, np.inf
+    if c > 0.0:
+        step_c, next_c, delta_c = 1, ((col + 1) * res - x) / c, res / c
+    elif c < 0.0:
+        step_c, next_c, delta_c = -1, (col * res - x) / c, -res / c
+    step_r, next_r, delta_r = 0, np.inf, np.inf
+    if s > 0.0:
+        step_r, next_r, delta_r = 1, ((row + 1) * res - y) / s, res / s
+    elif s < 0.0:
+        step_r, next_r, delta_r = -1, (row * res - y) / s, -res / s
+    t = 0.0
+    while t <= max_t:
+        if row < 0 or col < 0 or row >= rows or col >= cols or occupied[row, col]:
+            return t
+        if next_c < next_r:
+            t, col, next_c = next_c, col + step_c, next_c + delta_c
+        else:
+            t, row, next_r = next_r, row + step_r, next_r + delta_r
+    return np.inf
+
+
+@nb.njit(cache=True)
 def ir_world(pos, heading, occupied, p, out):
     """Noise-free forward IR distance from each robot's front; inf when nothing in range."""
     n = pos.shape[0]
     r = p.radius
     for i in range(n):
         c, s = np.cos(heading[i]), np.sin(heading[i])
-        best = np.inf
-        for k in range(p.ir_samples):
-            t = r + (k + 0.5) * p.fine
-            if occupied_at(occupied, p.resolution, pos[i, 0] + c * t, pos[i, 1] + s * t):
-                best = t - r
-                break
+        best = ray_to_obstacle(occupied, p.resolution, pos[i, 0] + c * r, pos[i, 1] + s * r,
+                               c, s, p.ir_range)
         for j in range(n):
             if j == i:
                 continue

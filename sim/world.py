@@ -174,10 +174,17 @@ class World:
             kind: (W, N) DRIVE / ROTATE / IDLE.
             value: (W, N) metres for DRIVE, radians for ROTATE; clipped to the robot's limits.
             uwb_target: (W, N) robot id to range to in this observation, or NO_TARGET.
+
+        Raises:
+            ValueError: if a kind is none of DRIVE, ROTATE, IDLE.
         """
         shape = self.alive.shape
         obs = self._empty_observation()
         obs.odom_kind[:] = np.asarray(kind).reshape(shape)
+        if obs.odom_kind.min() < DRIVE or obs.odom_kind.max() > IDLE:
+            w, i = np.argwhere((obs.odom_kind < DRIVE) | (obs.odom_kind > IDLE))[0]
+            raise ValueError(f"kind of world {w} robot {i} is {obs.odom_kind[w, i]}: use DRIVE "
+                             f"({DRIVE}), ROTATE ({ROTATE}) or IDLE ({IDLE})")
         obs.uwb_target[:] = np.asarray(uwb_target).reshape(shape)
         value = np.asarray(value, dtype=np.float64).reshape(shape)
         kernels.step_worlds(self.seeds, self.step_count, self.pos, self.heading, self.alive,
