@@ -13,8 +13,10 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
+# The main job on its embedded default: Method B on Environment B as a local swarm of
+# processes over Zenoh (router, sim, system agent, swarm-agent pool, 20 robots, telemetry).
 run: $(STAMP)
-	$(BIN)/swarmrt run --out results/latest
+	$(BIN)/swarmrt up --method B --env B --out results/latest
 
 test: $(STAMP)
 	$(BIN)/ruff check .

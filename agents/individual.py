@@ -22,11 +22,12 @@ compiled code, hence the same numbers.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
-import numba as nb
 import numpy as np
 
+from sim.jit import njit
 from sim.kernels import DRIVE, IDLE, NO_TARGET, ROTATE, wrap
 from sim.rng import uniform_at
 
@@ -75,7 +76,7 @@ class RobotState(NamedTuple):
                           np.full(m, -1, np.int64))
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def pdc_density(x, y, nbr_xy, lo, hi, radius):
     """Local density rho at (x, y): 1 + neighbours within ``radius`` (leader at the origin)."""
     count = 1
@@ -90,14 +91,14 @@ def pdc_density(x, y, nbr_xy, lo, hi, radius):
     return count
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def cohesion_energy(x, y, radius, gain):
     """Cohesion energy U(x) = gain * max(0, |x| - R)^2 around the leader."""
-    excess = max(np.hypot(x, y) - radius, 0.0)
+    excess = max(math.sqrt(x * x + y * y) - radius, 0.0)
     return gain * excess * excess
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def pdc_acceptance(qx, qy, px, py, nbr_xy, lo, hi, lim):
     """Metropolis acceptance of a PDC move from q to p (leader frame).
 
@@ -112,33 +113,33 @@ def pdc_acceptance(qx, qy, px, py, nbr_xy, lo, hi, lim):
     rho_p = pdc_density(px, py, nbr_xy, lo, hi, lim.pdc_radius)
     du = (cohesion_energy(qx, qy, lim.cohesion_radius, lim.pdc_cohesion_gain)
           - cohesion_energy(px, py, lim.cohesion_radius, lim.pdc_cohesion_gain))
-    return min(1.0, rho_q / rho_p * np.exp(min(du, 50.0)))
+    return min(1.0, rho_q / rho_p * math.exp(min(du, 50.0)))
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def _plan_move(state, i, vx, vy, allow_reverse):
     """Plan a turn-then-drive realising the own-frame displacement (vx, vy)."""
-    dist = np.hypot(vx, vy)
+    dist = math.sqrt(vx * vx + vy * vy)
     if dist < 1e-6:
         return
-    turn = np.arctan2(vy, vx)
-    if allow_reverse and abs(turn) > np.pi / 2:
-        turn = wrap(turn - np.pi)
+    turn = math.atan2(vy, vx)
+    if allow_reverse and abs(turn) > math.pi / 2:
+        turn = wrap(turn - math.pi)
         dist = -dist
     state.plan_turn[i] = turn
     state.plan_drive[i] = dist
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def _random_leg(seed, rid, t, state, i, lim):
     ut = np.uint64(t)  # all counters uint64: an int64 step mixes to float and biases u
     u_turn = uniform_at(seed, rid, ut, _WALK, np.uint64(0))
     u_len = uniform_at(seed, rid, ut, _WALK, np.uint64(1))
-    state.plan_turn[i] = (2.0 * u_turn - 1.0) * np.pi
+    state.plan_turn[i] = (2.0 * u_turn - 1.0) * math.pi
     state.plan_drive[i] = lim.walk_min + (lim.walk_max - lim.walk_min) * u_len
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def _execute(state, i, ir, lim, out_kind, out_value):
     """One step of the robot's motion plan: rotate first, then drive; stop at obstacles."""
     if abs(state.plan_turn[i]) > 1e-9:
@@ -166,39 +167,39 @@ def _execute(state, i, ir, lim, out_kind, out_value):
     out_value[i] = step
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def _follower_move(seed, rid, t, i, qx, qy, phi, nbr_xy, lo, hi, state, lim):
     """Choose a follower's next move: back to the leader, or a PDC proposal."""
-    c, s = np.cos(phi), np.sin(phi)
+    c, s = math.cos(phi), math.sin(phi)
     ut = np.uint64(t)  # all counters uint64 (see _random_leg)
-    d = np.hypot(qx, qy)
+    d = math.sqrt(qx * qx + qy * qy)
     if d > lim.cohesion_radius:
         back = min(d - 0.5 * lim.cohesion_radius, 2.0 * lim.max_drive)
         spread = lim.return_spread * (2.0 * uniform_at(seed, rid, ut, _PDC, np.uint64(2)) - 1.0)
-        angle = np.arctan2(-qy, -qx) + spread
-        dx, dy = back * np.cos(angle), back * np.sin(angle)
+        angle = math.atan2(-qy, -qx) + spread
+        dx, dy = back * math.cos(angle), back * math.sin(angle)
     else:
-        alpha = 2.0 * np.pi * uniform_at(seed, rid, ut, _PDC, np.uint64(0))
-        dx, dy = lim.pdc_step * np.cos(alpha), lim.pdc_step * np.sin(alpha)
+        alpha = 2.0 * math.pi * uniform_at(seed, rid, ut, _PDC, np.uint64(0))
+        dx, dy = lim.pdc_step * math.cos(alpha), lim.pdc_step * math.sin(alpha)
         accept = pdc_acceptance(qx, qy, qx + dx, qy + dy, nbr_xy, lo, hi, lim)
         if uniform_at(seed, rid, ut, _PDC, np.uint64(1)) >= accept:
             return
     _plan_move(state, i, c * dx - s * dy, s * dx + c * dy, True)
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def _uwb_fix(i, leader, uwb_target, uwb_range, uwb_bearing, uwb_rel_heading):
     """Own position (x, y) and relative heading phi in the leader's frame, or NaNs."""
     if leader < 0 or uwb_target[i] != leader or np.isnan(uwb_range[i]):
         return np.nan, np.nan, np.nan
-    px = uwb_range[i] * np.cos(uwb_bearing[i])
-    py = uwb_range[i] * np.sin(uwb_bearing[i])
+    px = uwb_range[i] * math.cos(uwb_bearing[i])
+    py = uwb_range[i] * math.sin(uwb_bearing[i])
     phi = uwb_rel_heading[i]
-    c, s = np.cos(phi), np.sin(phi)
+    c, s = math.cos(phi), math.sin(phi)
     return -(c * px + s * py), -(-s * px + c * py), phi
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def _cycle(ptr, ids, i, t, exclude):
     """Round-robin over robot i's contact list (skipping ``exclude``): a UWB target."""
     lo, hi = ptr[i], ptr[i + 1]
@@ -212,7 +213,7 @@ def _cycle(ptr, ids, i, t, exclude):
     return NO_TARGET
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def robot_step(t, seeds, rids, ir, collided, uwb_target, uwb_range, uwb_bearing,
                uwb_rel_heading, alive, role, leader, radio_age, decision_heading,
                decision_leg, decision_answers, cmd_age, nbr_ptr, nbr_xy, contact_ptr, contact_ids,

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-import numba as nb
 import numpy as np
 
+from sim.jit import njit
 
-@nb.njit(cache=True)
+
+@njit(cache=True)
 def neighbour_lists(robot_ids, robot_slot, slot_ptr, slot_members, slot_xy):
     """Per robot: the broadcast leader-frame positions of its swarm-mates (itself excluded).
 

@@ -16,26 +16,26 @@ Sector scores average c, m and e over the members in an angular sector around th
 
 from __future__ import annotations
 
-import numba as nb
 import numpy as np
 
+from sim.jit import njit
 from sim.kernels import DRIVE, ROTATE
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def mobility_score(c, m, e, alpha, beta, gamma):
     """s_m = alpha * c_i + beta * m_i + gamma * e_i (eq. 1)."""
     return alpha * c + beta * m + gamma * e
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def motion_agreement(err_x, err_y, sigma):
     """m for one step: exp(-(|error| / sigma)^2) of the UWB-observed vs predicted position."""
     e2 = (err_x * err_x + err_y * err_y) / (sigma * sigma)
     return np.exp(-e2)
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def predicted_position(qx, qy, phi, own_kind, own_value, lead_kind, lead_value):
     """Where odometry says a robot at leader-frame (qx, qy), heading -phi, is one step later.
 

@@ -25,10 +25,10 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import numba as nb
 import numpy as np
 
 from agents.mobility import mobility_score, motion_agreement, predicted_position
+from sim.jit import njit
 from sim.kernels import DRIVE, IDLE, ROTATE, wrap
 from sim.rng import uniform_at
 
@@ -102,20 +102,20 @@ class SwarmMemory(NamedTuple):
         self.prev_stamp[slot] = -1
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def sector_centres(n):
     """Centres theta_i of n sectors, starting at angle 0 (straight ahead)."""
     return np.arange(n) * (2.0 * np.pi / n)
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def sector_of(angle, n):
     """Index of the sector (centred as in :func:`sector_centres`) containing ``angle``."""
     width = 2.0 * np.pi / n
     return int(np.floor((angle % (2.0 * np.pi)) / width + 0.5)) % n
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def obstacle_histogram(hx, hy, hw, n, hit_range):
     """Polar obstacle density D(i): remembered hits, weighted by fading and nearness."""
     d = np.zeros(n)
@@ -128,7 +128,7 @@ def obstacle_histogram(hx, hy, hw, n, hit_range):
     return d
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def traversability(d):
     """P_d(i) = 1 / (1 + D'(i)), D' = D smoothed over adjacent sectors (the robot's width)."""
     n = d.shape[0]
@@ -139,25 +139,25 @@ def traversability(d):
     return p
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def exploration_improvement(theta, mu, k_e):
     """P_e(i): von Mises density around the previous heading ``mu``, scaled to peak 1."""
     return np.exp(k_e * (np.cos(theta - mu) - 1.0))
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def fuzzy_membership(p_d, th, k_c):
     """Soft threshold mu(i) = 1 / (1 + exp(-k_c * (P_d(i) - th)))."""
     return 1.0 / (1.0 + np.exp(-k_c * (p_d - th)))
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def final_histogram(p_d, p_e, th, k_c):
     """R(i) = mu(i) * P_e(i)."""
     return fuzzy_membership(p_d, th, k_c) * p_e
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def upper_quartile(r):
     """The 75th percentile of r (linear interpolation, as numpy's default)."""
     s = np.sort(r)
@@ -167,7 +167,7 @@ def upper_quartile(r):
     return s[lo] + (s[hi] - s[lo]) * (pos - lo)
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def select_heading(r, theta, u):
     """theta_selected: among sectors with R >= the upper quartile, pick one with prob ~ R."""
     q = upper_quartile(r)
@@ -189,7 +189,7 @@ def select_heading(r, theta, u):
     return theta[last]
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def vfh_heading(hx, hy, hw, lim, u, k_e):
     """The whole VFH + fuzzy chain: memory -> D -> P_d, P_e -> R -> theta_selected.
 
@@ -202,7 +202,7 @@ def vfh_heading(hx, hy, hw, lim, u, k_e):
     return wrap(select_heading(r, theta, u))
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def _move_memory(mem, s, odom_kind, odom_value, lim):
     """Carry the hit memory into the leader's new frame after its last motion, and fade it."""
     c, sn = 1.0, 0.0
@@ -223,14 +223,14 @@ def _move_memory(mem, s, odom_kind, odom_value, lim):
             mem.hw[s, k] = 0.0
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def _remember_hit(mem, s, x, y):
     k = mem.hit_next[s]
     mem.hx[s, k], mem.hy[s, k], mem.hw[s, k] = x, y, 1.0
     mem.hit_next[s] = (k + 1) % mem.hx.shape[1]
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def _update_member(mem, s, rid, stamp, qx, qy, phi, collided, okind, ovalue, lkind, lvalue,
                    is_leader, lim):
     """Fold one report into the member's collision / motion / exploration averages."""
@@ -262,7 +262,7 @@ def _update_member(mem, s, rid, stamp, qx, qy, phi, collided, okind, ovalue, lki
         mem.prev_stamp[s, rid] = stamp
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def swarm_step(seeds, swarm_ids, leaders, slots, ptr, idx, rid, rep_leader, stamp, ready, q,
                phi, ir, collided, odom_kind, odom_value, mem, lim, out_heading, out_leg,
                out_answers, out_sector, out_score, out_sector_scores, out_mean_score):
@@ -325,7 +325,7 @@ def swarm_step(seeds, swarm_ids, leaders, slots, ptr, idx, rid, rep_leader, stam
             mem.answered[m] = stamp[lead]
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def gathered(lo, hi, idx, rep_leader, leader, q, lim):
     """Whether enough located members are near the leader for it to move on."""
     located, near = 0, 0
@@ -339,7 +339,7 @@ def gathered(lo, hi, idx, rep_leader, leader, q, lim):
     return located == 0 or near >= lim.gather_fraction * located
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def _sector_scores(mem, m, s, lo, hi, idx, rid, rep_leader, leader, q, lead, lim,
                    out_sector, out_score, out_sector_scores, out_mean_score):
     """Per-member s_m and its mean per mobility sector around the leader (eq. 1)."""

@@ -42,8 +42,9 @@ class RunSection:
     """Environment: A, B, C, cave:SEED, or a map file (.yaml ROS map_server, .png)."""
     robots: int = 20
     """Number of robots (the paper: 20)."""
-    steps: int = 1200
-    """Episode length T in steps (calibrated: Method A reaches ~50-60% in Environment A)."""
+    steps: int = 2222
+    """Episode length T in steps: calibrated so that Method A reaches ~55% in Environment A
+    (median of 256 episodes; `swarmrt calibrate`, docs/experiments.md)."""
     seed: int = 0
     """Seed of every random draw of the run."""
     method: str = "A"

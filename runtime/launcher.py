@@ -95,6 +95,8 @@ class Launcher:
 
     def _start(self, child: Child) -> None:
         env = dict(os.environ, PYTHONUNBUFFERED="1")
+        if child.role.startswith("robot-"):
+            env["SWARMRT_JIT"] = "0"  # one robot per process: plain Python, no numba (RSS)
         mode = "ab" if child.restarts else "wb"
         log = open(child.log_path, mode)  # noqa: SIM115 - the child owns it from here
         child.proc = subprocess.Popen(child.argv, stdout=log, stderr=subprocess.STDOUT, env=env,

@@ -51,15 +51,17 @@ def events_csv(events: list[dict[str, Any]]) -> str:
 
 
 def write_run(out_dir: Path, grid: GridMap, explored: np.ndarray, rec: EpisodeRecord,
-              config: dict[str, Any]) -> dict[str, Any]:
-    """Write every output of one episode; returns the result summary."""
+              config: dict[str, Any], figure: bool = True) -> dict[str, Any]:
+    """Write every output of one episode (the map figure unless ``figure`` is false, e.g.
+    for a checkpoint); returns the result summary."""
     out_dir.mkdir(parents=True, exist_ok=True)
     result = rec.result()
     write_atomic(out_dir / "coverage.csv", coverage_csv(rec))
     write_atomic(out_dir / "events.csv", events_csv(rec.events))
     write_atomic(out_dir / "config.json", json.dumps(config, indent=2) + "\n")
-    tmp_png = out_dir / f".final_map.{os.getpid()}.png"
-    final_map(grid, explored, rec, tmp_png)
-    os.replace(tmp_png, out_dir / "final_map.png")
+    if figure:
+        tmp_png = out_dir / f".final_map.{os.getpid()}.png"
+        final_map(grid, explored, rec, tmp_png)
+        os.replace(tmp_png, out_dir / "final_map.png")
     write_atomic(out_dir / "result.json", json.dumps(result, indent=2) + "\n")
     return result

@@ -7,11 +7,13 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import itertools
 
-from runtime.record import EpisodeRecord  # noqa: E402
-from sim.maps import GridMap  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+
+from runtime.record import EpisodeRecord
+from sim.maps import GridMap
 
 _PALETTE = plt.get_cmap("tab10").colors
 
@@ -25,7 +27,7 @@ def final_map(grid: GridMap, explored: np.ndarray, rec: EpisodeRecord, path: Pat
               title: str | None = None) -> None:
     """Fig. 7 style: explored white, unexplored grey, obstacles black; leader trajectories
     thick, follower trajectories thin, followers as dots, leaders as stars, by swarm."""
-    image = np.full(grid.occupied.shape + (3,), 0.78)
+    image = np.full((*grid.occupied.shape, 3), 0.78)
     image[explored] = 1.0
     image[grid.occupied] = 0.0
     fig, ax = plt.subplots(figsize=(7, 7 * grid.rows / max(grid.cols, 1) + 0.4), dpi=110)
@@ -60,7 +62,7 @@ def _trajectory(ax, xy: np.ndarray, swarm: np.ndarray, leader: np.ndarray) -> No
     """Draw one robot's path in runs of constant (swarm, leader) so colours follow changes."""
     change = np.flatnonzero((np.diff(swarm) != 0) | (np.diff(leader.astype(int)) != 0)) + 1
     bounds = [0, *change.tolist(), len(xy)]
-    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+    for a, b in itertools.pairwise(bounds):
         seg = xy[max(a - 1, 0) : b]
         lead = bool(leader[a])
         ax.plot(seg[:, 0], seg[:, 1], color=swarm_colour(int(swarm[a])),

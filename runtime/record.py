@@ -65,7 +65,7 @@ class EpisodeRecord:
             "robots": self.robots,
             "mode": self.mode,
             "explorable_cells": self.n_explorable,
-            "final_swarms": int(len(set(self.swarm_ids[-1].tolist()) - {-1}))
+            "final_swarms": len(set(self.swarm_ids[-1].tolist()) - {-1})
             if self.swarm_ids else 0,
         }
         out.update(self.extra)

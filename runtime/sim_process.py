@@ -341,7 +341,7 @@ class Simulator:
                                                       1e-9), 1),
         })
         return write_run(self.out_dir, self.grid, self.world.explored_mask(0), rec,
-                         self.cfg.to_dict())
+                         self.cfg.to_dict(), figure=not partial)
 
 
 def _unflat(links: dict[str, int]) -> dict[str, dict[str, int]]:

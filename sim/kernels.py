@@ -8,9 +8,9 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import numba as nb
 import numpy as np
 
+from sim.jit import njit
 from sim.rng import normal_at
 
 DRIVE, ROTATE, IDLE = 0, 1, 2
@@ -39,12 +39,12 @@ class Params(NamedTuple):
     uwb_line_of_sight: bool
 
 
-@nb.njit(inline="always", cache=True)
+@njit(inline="always", cache=True)
 def wrap(a):
     return (a + np.pi) % (2.0 * np.pi) - np.pi
 
 
-@nb.njit(inline="always", cache=True)
+@njit(inline="always", cache=True)
 def blocked_at(blocked, fine, x, y):
     i = int(np.floor(y / fine))
     j = int(np.floor(x / fine))
@@ -53,7 +53,7 @@ def blocked_at(blocked, fine, x, y):
     return blocked[i, j]
 
 
-@nb.njit(inline="always", cache=True)
+@njit(inline="always", cache=True)
 def occupied_at(occupied, res, x, y):
     r = int(np.floor(y / res))
     c = int(np.floor(x / res))
@@ -62,7 +62,7 @@ def occupied_at(occupied, res, x, y):
     return occupied[r, c]
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def _paths(pos, heading, dist, n_samples):
     """Sample points (N, S, 2) along each robot's straight drive, the last one its goal."""
     n = pos.shape[0]
@@ -76,7 +76,7 @@ def _paths(pos, heading, dist, n_samples):
     return path
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def _conflicts(pos, path, moving, min_gap2):
     """Drives to cancel because their robot would come closer than 2r to another one.
 
@@ -110,7 +110,7 @@ def _conflicts(pos, path, moving, min_gap2):
     return cancel
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def drive_world(pos, heading, dist, blocked, p):
     """Move robots of one world straight by ``dist``; returns the blocked flags.
 
@@ -145,7 +145,7 @@ def drive_world(pos, heading, dist, blocked, p):
     return hit
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def ray_to_obstacle(occupied, res, x, y, c, s, max_t):
     """Exact distance along the ray (x, y) + t (c, s) to the first obstacle cell; inf past max_t.
 
@@ -176,7 +176,7 @@ def ray_to_obstacle(occupied, res, x, y, c, s, max_t):
     return np.inf
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def ir_world(pos, heading, occupied, p, out):
     """Noise-free forward IR distance from each robot's front; inf when nothing in range."""
     n = pos.shape[0]
@@ -199,7 +199,7 @@ def ir_world(pos, heading, occupied, p, out):
         out[i] = best
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def cover_world(pos, heading, alive, ir_true, explorable, explored, p):
     """Mark cells under each body and along each IR beam (up to its hit) as explored."""
     rows, cols = explorable.shape
@@ -231,7 +231,7 @@ def cover_world(pos, heading, alive, ir_true, explorable, explored, p):
                 explored[br * cols + bc] = True
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def _line_of_sight(occupied, p, ax, ay, bx, by):
     n = int(np.ceil(np.hypot(bx - ax, by - ay) / (p.resolution / 2.0))) + 1
     for k in range(n + 1):
@@ -241,7 +241,7 @@ def _line_of_sight(occupied, p, ax, ay, bx, by):
     return True
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def observe_world(seed, step, pos, heading, alive, target, ir_true, occupied, p,
                   ir, uwb_range, uwb_bearing, uwb_rel_heading):
     """Noisy IR and UWB readings of one world (NaN = no reading)."""
@@ -279,7 +279,7 @@ def observe_world(seed, step, pos, heading, alive, target, ir_true, occupied, p,
         uwb_rel_heading[i] = wrap(heading[t] - heading[i] + p.uwb_bearing_noise * n2)
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def step_worlds(seeds, step, pos, heading, alive, kind, value, target, collisions,
                 explored, blocked, occupied, explorable, p, collided, odom_value,
                 ir, uwb_range, uwb_bearing, uwb_rel_heading):

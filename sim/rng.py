@@ -5,17 +5,20 @@ state, so a robot's draws do not depend on which other robots or worlds share it
 the process layout, or on the order in which messages arrive (DESIGN §4).
 
 The mixer is SplitMix64's finaliser chained over the counters. The scalar functions are
-compiled with numba for use inside kernels; :func:`uniform` and :func:`normal` are the same
-functions as broadcasting ufuncs for numpy callers, so both give bit-identical draws.
+compiled with numba for use inside kernels (or run as Python, see :mod:`sim.jit`);
+:func:`uniform` and :func:`normal` are the same functions as broadcasting ufuncs for numpy
+callers, so all of them give bit-identical draws.
 """
 
 from __future__ import annotations
 
 import enum
+import math
 import zlib
 
-import numba as nb
 import numpy as np
+
+from sim.jit import ENABLED, njit
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 _M1 = np.uint64(0xBF58476D1CE4E5B9)
@@ -39,16 +42,18 @@ class Stream(enum.IntEnum):
     MAP = 10
 
 
-@nb.njit(inline="always", cache=True)
+@njit(inline="always", cache=True)
 def _mix(z):
     z = (z ^ (z >> _S30)) * _M1
     z = (z ^ (z >> _S27)) * _M2
     return z ^ (z >> _S31)
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def bits_at(seed, entity, step, stream, index):
     """64 random bits for one counter tuple (all uint64)."""
+    seed, entity, step = np.uint64(seed), np.uint64(entity), np.uint64(step)
+    stream, index = np.uint64(stream), np.uint64(index)
     z = _mix(seed * _GOLDEN + _GOLDEN)
     z = _mix(z + entity * _GOLDEN)
     z = _mix(z + step * _GOLDEN)
@@ -56,32 +61,36 @@ def bits_at(seed, entity, step, stream, index):
     return _mix(z + index * _GOLDEN)
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def uniform_at(seed, entity, step, stream, index):
     """A uniform float in [0, 1) for one counter tuple."""
     return np.float64(bits_at(seed, entity, step, stream, index) >> _S11) * _TO_UNIT
 
 
-@nb.njit(cache=True)
+@njit(cache=True)
 def normal_at(seed, entity, step, stream, index):
     """A standard normal float for one counter tuple (Box-Muller)."""
     two = np.uint64(2)
     u1 = uniform_at(seed, entity, step, stream, index * two)
     u2 = uniform_at(seed, entity, step, stream, index * two + np.uint64(1))
-    return np.sqrt(-2.0 * np.log1p(-u1)) * np.cos(2.0 * np.pi * u2)
+    return math.sqrt(-2.0 * math.log1p(-u1)) * math.cos(2.0 * math.pi * u2)
 
 
 _SIG = ["float64(uint64, uint64, uint64, uint64, uint64)"]
 
+if ENABLED:
+    from numba import vectorize
 
-@nb.vectorize(_SIG, cache=True)
-def _uniform_ufunc(seed, entity, step, stream, index):
-    return uniform_at(seed, entity, step, stream, index)
+    @vectorize(_SIG, cache=True)
+    def _uniform_ufunc(seed, entity, step, stream, index):
+        return uniform_at(seed, entity, step, stream, index)
 
-
-@nb.vectorize(_SIG, cache=True)
-def _normal_ufunc(seed, entity, step, stream, index):
-    return normal_at(seed, entity, step, stream, index)
+    @vectorize(_SIG, cache=True)
+    def _normal_ufunc(seed, entity, step, stream, index):
+        return normal_at(seed, entity, step, stream, index)
+else:
+    _uniform_ufunc = np.vectorize(uniform_at, otypes=[np.float64])
+    _normal_ufunc = np.vectorize(normal_at, otypes=[np.float64])
 
 
 def _u64(x) -> np.ndarray:
