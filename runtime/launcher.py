@@ -30,6 +30,9 @@ from runtime.config import RunConfig, load
 from runtime.outputs import write_atomic
 
 STOP_GRACE = 5.0
+JIT_ROLES = ("sim", "swarm-agent")
+"""Roles whose kernels run for many robots per step and are worth compiling; the others
+(one robot each, the system agent, router, telemetry) run without numba (see sim.jit)."""
 
 
 @dataclass
@@ -95,8 +98,8 @@ class Launcher:
 
     def _start(self, child: Child) -> None:
         env = dict(os.environ, PYTHONUNBUFFERED="1")
-        if child.role.startswith("robot-"):
-            env["SWARMRT_JIT"] = "0"  # one robot per process: plain Python, no numba (RSS)
+        if not child.role.startswith(JIT_ROLES):
+            env["SWARMRT_JIT"] = "0"  # no numba import: ~36 MB instead of ~200 MB per process
         mode = "ab" if child.restarts else "wb"
         log = open(child.log_path, mode)  # noqa: SIM115 - the child owns it from here
         child.proc = subprocess.Popen(child.argv, stdout=log, stderr=subprocess.STDOUT, env=env,
