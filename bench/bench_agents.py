@@ -11,10 +11,11 @@ Method B (branching/merging on) in Environment B with 20 robots per world:
   agents / world / bookkeeping), timed around the runner's own calls, and the top entries of
   cProfile for the batched and the inproc runs.
 
-Everything is compiled and warmed up before timing. Prints human lines and one final JSON line
-``{"bench": "agents", ...}``.
+Everything is compiled and warmed up before timing; each rate is the best of ``--repeat``
+consecutive chunks of an episode (the machine may be shared). Prints human lines and one final
+JSON line ``{"bench": "agents", ...}``.
 
-Run: ``.venv/bin/python bench/bench_agents.py [--steps 3000] [--no-profile]``.
+Run: ``.venv/bin/python bench/bench_agents.py [--steps 3000] [--repeat 3] [--no-profile]``.
 """
 
 from __future__ import annotations
@@ -42,10 +43,14 @@ def config(method: str, env: str) -> RunConfig:
     return from_dict({"run": {"method": method, "env": env, "robots": ROBOTS, "seed": 0}})
 
 
-def rate(run: Callable[[], None], steps: int) -> float:
-    start = time.perf_counter()
-    run()
-    return steps / (time.perf_counter() - start)
+def rate(run: Callable[[], None], steps: int, repeat: int) -> float:
+    """Steps/s of ``run`` (``steps`` steps): the best of ``repeat`` consecutive runs."""
+    best = 0.0
+    for _ in range(max(repeat, 1)):
+        start = time.perf_counter()
+        run()
+        best = max(best, steps / (time.perf_counter() - start))
+    return best
 
 
 class LevelTimer:
@@ -134,6 +139,8 @@ def main() -> None:
     parser.add_argument("--inproc-steps", type=int, default=400)
     parser.add_argument("--batched-steps", type=int, default=150)
     parser.add_argument("--worlds", type=int, nargs="+", default=[64, 256])
+    parser.add_argument("--repeat", type=int, default=3,
+                        help="each rate is the best of this many chunks (the machine is shared)")
     parser.add_argument("--no-profile", action="store_true")
     args = parser.parse_args()
     cfg = config(args.method, args.env)
@@ -147,18 +154,19 @@ def main() -> None:
     print(f"Method {args.method}, Environment {args.env}, {ROBOTS} robots per world "
           "(warmed up)")
     runner = FastRunner(cfg, grid, [0])
-    fast_1 = rate(lambda: runner.run(args.steps), args.steps)
+    fast_1 = rate(lambda: runner.run(args.steps), args.steps, args.repeat)
     swarms = len(runner.systems[0].swarms)
     print(f"  fast path, 1 world:   {fast_1:9,.0f} steps/s  ({fast_1 * ROBOTS:,.0f} robot-steps/s;"
           f" goal >= 5,000 steps/s; {swarms} swarms at the end)")
     inproc_runner = InprocRunner(cfg, grid)
-    inproc_1 = rate(lambda: inproc_runner.run(args.inproc_steps), args.inproc_steps)
+    inproc_1 = rate(lambda: inproc_runner.run(args.inproc_steps), args.inproc_steps,
+                    args.repeat)
     print(f"  inproc roles, 1 world:{inproc_1:9,.0f} steps/s  (every role an object over the "
           "message log)")
     batched = {}
     for w in args.worlds:
         r = FastRunner(cfg, grid, list(range(w)), record=False)
-        steps_s = rate(lambda r=r: r.run(args.batched_steps), args.batched_steps)
+        steps_s = rate(lambda r=r: r.run(args.batched_steps), args.batched_steps, args.repeat)
         batched[w] = steps_s
         print(f"  fast path, {w:>3} worlds:{steps_s * w * ROBOTS:11,.0f} robot-steps/s "
               f"({steps_s:,.1f} steps/s; goal >= 1,000,000)")
@@ -188,7 +196,7 @@ def main() -> None:
         "fast_steps_per_s_1": round(fast_1, 1), "inproc_steps_per_s_1": round(inproc_1, 1),
         "batched_robot_steps_per_s": {str(w): round(s * w * ROBOTS) for w, s in
                                       batched.items()},
-        "goal_fast_steps_per_s": 5000, "goal_robot_steps_per_s": 1_000_000,
+        "repeat": args.repeat, "goal_fast_steps_per_s": 5000, "goal_robot_steps_per_s": 1_000_000,
         "vmas": VMAS, "time_split": {str(w): s for w, s in splits.items()},
     }))
 
