@@ -28,6 +28,9 @@ class TelemetryObserver:
     def __call__(self, t: int, world: World, rec: EpisodeRecord, links: dict) -> None:
         from runtime.telemetry import StepFrame
 
+        self._events(rec)
+        if t % self.sink.decimation:
+            return
         swarm_ids = rec.swarm_ids[-1] if rec.swarm_ids else np.full(world.n_robots, -1)
         leaders = rec.leaders[-1] if rec.leaders else np.zeros(world.n_robots, bool)
         radio = links.get("radio", {})
@@ -41,8 +44,11 @@ class TelemetryObserver:
         self.sink.log_step(StepFrame(
             step=t, sim_time=t * self.dt, robot_ids=np.arange(world.n_robots),
             positions=world.pos[0], headings=world.heading[0], swarm_ids=swarm_ids,
-            is_leader=leaders, alive=world.alive[0], explored=world.explored_mask(0),
+            is_leader=leaders, alive=world.alive[0],
+            explored=world.explored_mask(0) if t % self.sink.explored_every == 0 else None,
             scalars=scalars))
+
+    def _events(self, rec: EpisodeRecord) -> None:
         for e in rec.events[self.logged_events:]:
             self.sink.log_event(e["step"], e["kind"], e["detail"], e["step"] * self.dt)
         self.logged_events = len(rec.events)
