@@ -50,6 +50,16 @@ def belief(plan: Message, robot: int) -> tuple[int, int, int]:
     return -1, -1, ALONE
 
 
+def plan_beliefs(plan: Message, n_robots: int) -> tuple[np.ndarray, np.ndarray]:
+    """Each robot's swarm id (-1: none) and whether it leads, as a plan says."""
+    swarm_ids = np.full(n_robots, -1)
+    leaders = np.zeros(n_robots, dtype=bool)
+    for entry in plan["swarms"]:
+        swarm_ids[np.asarray(entry["members"], dtype=np.int64)] = entry["swarm"]
+        leaders[entry["leader"]] = True
+    return swarm_ids, leaders
+
+
 class RobotRole:
     """One robot's individual level: obs + plan + swarm command -> cmd + report."""
 

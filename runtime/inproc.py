@@ -14,8 +14,14 @@ from typing import Any
 
 import numpy as np
 
-from agents.individual import LEADER
-from agents.roles import RobotRole, SwarmAgentRole, SystemAgentRole, belief, initial_plan
+from agents.roles import (
+    RobotRole,
+    SwarmAgentRole,
+    SystemAgentRole,
+    belief,
+    initial_plan,
+    plan_beliefs,
+)
 from runtime.config import RunConfig
 from runtime.impairment import ImpairmentModel, LinkStats
 from runtime.inbox import Published, View, account, horizon
@@ -173,11 +179,7 @@ class InprocRunner:
             self.links.add_key(key, "sent")
 
     def _snapshot(self) -> None:
-        swarm_ids = np.full(self.n, -1)
-        leaders = np.zeros(self.n, dtype=bool)
-        for i in range(self.n):
-            swarm_ids[i], _, role = belief(self.plan, i)
-            leaders[i] = role == LEADER
+        swarm_ids, leaders = plan_beliefs(self.plan, self.n)
         self.record.snapshot(self.world.explored_counts()[0], self.world.pos[0], swarm_ids,
                              leaders)
 

@@ -164,9 +164,12 @@ class Launcher:
         code = child.proc.poll()
         if code is None or child.reported:
             return
+        if code == 0:  # it saw the final clock: its episode is over
+            child.reported = True
+            return
         print(f"swarmrt: {child.role} exited with code {code}; see {child.log_path}",
               file=sys.stderr)
-        if self.cfg.runtime.restart_crashed and code != 0:
+        if self.cfg.runtime.restart_crashed:
             child.restarts += 1
             print(f"swarmrt: restarting {child.role} (restart {child.restarts})",
                   file=sys.stderr)

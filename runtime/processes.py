@@ -14,6 +14,7 @@ import os
 import sys
 import time
 import uuid
+from collections.abc import Callable
 from pathlib import Path
 
 from agents.roles import RobotRole, SwarmAgentRole, SystemAgentRole, belief, initial_plan
@@ -83,31 +84,41 @@ def run_robot(body: str, radio: str, run_id: str, config: Path, want: int | None
     role = RobotRole(rid, cfg)
     initial = initial_plan(cfg)
     log.info("%s joined run %s", name, run_id)
-    t = node.first_step()
+
+    def step(t: int, clock: Message) -> bool:
+        if rid not in clock["alive"]:
+            return False
+        obs = _wait_body(node, k.obs(rid), t)
+        if obs is None:
+            return True
+        plan = node.see(name, k.plan()) or initial
+        swarm = belief(plan, rid)[0]
+        swarm_cmd = node.see(name, k.swarm_cmd(swarm)) if swarm >= 0 else None
+        cmd, report = role.step(t, obs, plan, swarm_cmd)
+        node.publish(k.report(rid), "report", report)
+        node.publish(k.cmd(rid), "cmd", cmd)
+        return True
+
+    return _lockstep(node, token, step)
+
+
+def _lockstep(node: Node, token, step: Callable[[int, Message], bool]) -> int:
+    """Call ``step(t, clock)`` for every step from the node's first clock to the final one
+    (or until it returns False); then close. Exit code 3 when the sim is gone."""
+    code = 0
     try:
+        t = node.first_step()
         while True:
             clock = node.clock(t)
-            if clock["final"] or rid not in clock["alive"]:
+            if clock["final"] or not step(t, clock):
                 break
-            obs = _wait_body(node, k.obs(rid), t)
-            if obs is None:
-                t += 1
-                continue
-            plan = node.see(name, k.plan()) or initial
-            swarm = belief(plan, rid)[0]
-            swarm_cmd = node.see(name, k.swarm_cmd(swarm)) if swarm >= 0 else None
-            cmd, report = role.step(t, obs, plan, swarm_cmd)
-            node.publish(k.report(rid), "report", report)
-            node.publish(k.cmd(rid), "cmd", cmd)
             t += 1
     except SimGone as err:
         log.error("%s", err)
-        token.close()
-        node.close(send_stats=False)
-        return 3
+        code = 3
     token.close()
-    node.close()
-    return 0
+    node.close(send_stats=code == 0)
+    return code
 
 
 def _wait_body(node: Node, key: str, t: int) -> Message | None:
@@ -132,23 +143,13 @@ def run_swarm_agent(radio: str, run_id: str, config: Path, index: int) -> int:
     token = node.bus.declare_alive(k.alive(name))
     initial = initial_plan(cfg)
     hosted: dict[int, SwarmAgentRole] = {}
-    t = node.first_step()
-    try:
-        while True:
-            clock = node.clock(t)
-            if clock["final"]:
-                break
-            served = _serve(node, t, index, initial, hosted)
-            node.publish(k.done(name), "done", {"step": t, "role": name, "swarms": served})
-            t += 1
-    except SimGone as err:
-        log.error("%s", err)
-        token.close()
-        node.close(send_stats=False)
-        return 3
-    token.close()
-    node.close()
-    return 0
+
+    def step(t: int, clock: Message) -> bool:
+        served = _serve(node, t, index, initial, hosted)
+        node.publish(k.done(name), "done", {"step": t, "role": name, "swarms": served})
+        return True
+
+    return _lockstep(node, token, step)
 
 
 def _candidate_swarms(node: Node, hosted: dict, initial: Message) -> list[int]:
@@ -208,47 +209,75 @@ def run_system_agent(radio: str, run_id: str, config: Path) -> int:
     token = node.bus.declare_alive(k.alive("system-agent"))
     role = SystemAgentRole(cfg)
     plan = initial_plan(cfg)
-    t = node.first_step()
-    try:
-        while True:
-            clock = node.clock(t)
-            if clock["final"]:
-                break
-            reports = {}
-            for i in range(cfg.run.robots):
-                msg = node.see(name, k.report(i))
-                if msg is not None:
-                    reports[i] = msg
-            if t > 0 and plan["step"] < 0:
-                role.resume(t, reports, set(live))
-                log.info("%s resumed at step %d from %d reports", name, t, len(reports))
-            stats = {}
-            for e in plan["swarms"]:
-                msg = node.see(name, k.swarm_stats(e["swarm"]))
-                if msg is not None:
-                    stats[e["swarm"]] = msg
-            plan = role.step(t, reports, stats, set(live))
-            node.publish(k.plan(), "plan", plan)
-            node.publish(k.done(name), "done", {"step": t, "role": name, "swarms": []})
-            t += 1
-    except SimGone as err:
-        log.error("%s", err)
-        token.close()
-        node.close(send_stats=False)
-        return 3
-    token.close()
-    node.close()
-    return 0
+
+    def step(t: int, clock: Message) -> bool:
+        nonlocal plan
+        reports = {}
+        for i in range(cfg.run.robots):
+            msg = node.see(name, k.report(i))
+            if msg is not None:
+                reports[i] = msg
+        if t > 0 and plan["step"] < 0:
+            role.resume(t, reports, set(live))
+            log.info("%s resumed at step %d from %d reports", name, t, len(reports))
+        stats = {}
+        for e in plan["swarms"]:
+            msg = node.see(name, k.swarm_stats(e["swarm"]))
+            if msg is not None:
+                stats[e["swarm"]] = msg
+        plan = role.step(t, reports, stats, set(live))
+        node.publish(k.plan(), "plan", plan)
+        node.publish(k.done(name), "done", {"step": t, "role": name, "swarms": []})
+        return True
+
+    return _lockstep(node, token, step)
 
 
 # -- router -----------------------------------------------------------------------------------
 
 
-def run_router_command(listen: str) -> int:
-    """``swarmrt router``: a Zenoh router until SIGINT/SIGTERM."""
-    from runtime.bus import run_router
+ROUTER_GRACE = 2.0
+"""Seconds a router with ``--exit-with-sim`` keeps routing after the sim's token vanished."""
 
-    return run_router(listen)
+
+def run_router_command(listen: str, exit_with_sim: str | None = None) -> int:
+    """``swarmrt router``: a Zenoh router until SIGINT/SIGTERM, or (``exit_with_sim``: a run
+    id) until the sim of that run has come and gone, so a compose run ends by itself."""
+    from runtime.bus import Router, ZenohBus, run_router
+    from runtime.keys import Keys
+
+    if exit_with_sim is None:
+        return run_router(listen)
+    import signal
+    import threading
+
+    stop = threading.Event()
+    seen: list[bool] = []
+
+    def on_sim(_key: str, alive: bool) -> None:
+        if alive:
+            seen.append(True)
+        elif seen:
+            log.info("the sim of run %s is gone; the router stops in %.0f s", exit_with_sim,
+                     ROUTER_GRACE)
+            threading.Timer(ROUTER_GRACE, stop.set).start()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    proto, _, addr = listen.partition("/")
+    host, _, port = addr.rpartition(":")
+    local = f"{proto}/127.0.0.1:{port}" if host in ("0.0.0.0", "[::]", "") else listen
+    with Router(listen):
+        log.info("zenoh router listening on %s until the sim of run %s ends", listen,
+                 exit_with_sim)
+        watcher = ZenohBus(local)
+        try:
+            watcher.watch_alive(Keys(exit_with_sim).alive("sim"), on_sim)
+            while not stop.wait(0.2):
+                pass
+        finally:
+            watcher.close()
+    return 0
 
 
 # -- command line -----------------------------------------------------------------------------
@@ -313,7 +342,12 @@ def add_commands(sub, add_run_options) -> None:
 
     p = sub.add_parser("router", help="a Zenoh router")
     p.add_argument("--listen", default="tcp/127.0.0.1:7447")
-    p.set_defaults(func=lambda a: _role("router", lambda: run_router_command(a.listen)))
+    p.add_argument("--exit-with-sim", action="store_true",
+                   help="exit once the sim of --run-id has come and gone (compose)")
+    p.add_argument("--run-id", default=_env("SWARMRT_RUN_ID") or "swarm",
+                   help="run id for --exit-with-sim (env SWARMRT_RUN_ID)")
+    p.set_defaults(func=lambda a: _role("router", lambda: run_router_command(
+        a.listen, a.run_id if a.exit_with_sim else None)))
 
     from runtime.launcher import add_launcher_commands
     from runtime.sim_process import add_sim_command

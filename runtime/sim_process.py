@@ -22,8 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from agents.individual import LEADER
-from agents.roles import belief, initial_plan
+from agents.roles import initial_plan, plan_beliefs
 from runtime import codec
 from runtime.impairment import LinkStats
 from runtime.inproc import obs_message
@@ -77,6 +76,7 @@ class Simulator:
         node.subscribe_all(k.all_done(), node.mail.handler("done"))
         node.subscribe_all(k.all_role_stats(), self._on_stats)
         node.subscribe_all(k.admin("fault"), self._on_fault)
+        node.subscribe_all(k.admin("net"), self._on_net)
         node.body_bus.watch_alive(k.all_alive(), lambda key, up: self._on_alive(key, up, "body"))
         node.radio_bus.watch_alive(k.all_alive(),
                                    lambda key, up: self._on_alive(key, up, "radio"))
@@ -146,6 +146,16 @@ class Simulator:
         with self.lock:
             self.pending_faults.append({"action": msg["action"], "args": msg["args"]})
 
+    def _on_net(self, key: str, payload: bytes) -> None:
+        """A network-level fault or heal done outside the run (``swarmrt fault cut-radio``,
+        ...): nothing to apply here, only an event to record (a ``fault`` message)."""
+        msg = self.node.rejections.decode("sim", key, payload, "fault")
+        if msg is None:
+            return
+        with self.lock:
+            self.pending_faults.append({"action": msg["action"], "args": msg["args"],
+                                        "net": True})
+
     # -- the episode ----------------------------------------------------------------------
 
     def wait_ready(self) -> None:
@@ -203,6 +213,10 @@ class Simulator:
         with self.lock:
             new, self.pending_faults = self.pending_faults, []
         for f in new:
+            if f.get("net"):
+                self._event("fault", -1, f"net {f['action']} "
+                            f"{json.dumps(f['args'], sort_keys=True)} at step {t}"[:256])
+                continue
             self._relay_fault(t + FAULT_LEAD, f["action"], dict(f["args"]))
         self.node.publish_all(self.node.keys.clock(), "clock", {
             "step": t, "alive": alive, "reported": reported, "swarms": swarms,
@@ -277,11 +291,7 @@ class Simulator:
         self.world.step(kind[None], value[None], target[None])
 
     def _snapshot(self) -> None:
-        swarm_ids = np.full(self.n, -1)
-        leaders = np.zeros(self.n, dtype=bool)
-        for i in range(self.n):
-            swarm_ids[i], _, role = belief(self.plan, i)
-            leaders[i] = role == LEADER
+        swarm_ids, leaders = plan_beliefs(self.plan, self.n)
         self.record.snapshot(self.world.explored_counts()[0], self.world.pos[0], swarm_ids,
                              leaders)
         self._telemetry()
