@@ -434,6 +434,9 @@ def resolve_env(spec: str) -> GridMap:
             raise MapError(
                 f"bad environment {spec!r}: expected cave:SEED with SEED an integer >= 0")
         return generate_cave(int(seed))
+    if not Path(text).suffix and not Path(text).exists():
+        raise MapError(f"unknown environment {spec!r}: use one of {', '.join(BUILTIN_NAMES)}, "
+                       "cave:SEED, or a map file (.yaml ROS map_server map, .png, .pgm)")
     return load_map(text)
 
 
