@@ -128,7 +128,7 @@ def test_config_file_and_command_line_override(tmp_path, capsys):
     ("[run]\nmode = 'fast'\n[[impairment]]\nloss = 0.3\n", [], ["impairment", "inproc"]),
     ("not = [valid", [], ["not valid TOML"]),
     (None, ["--config", "{tmp}/missing.toml"], ["missing.toml", "does not exist"]),
-    (None, ["--env", "Z"], ["Z:"]),
+    (None, ["--env", "Z"], ["'Z'", "A, B, C, cave:SEED"]),
     (None, ["--env", "cave:x"], ["cave:x"]),
     (None, ["--env", "{tmp}/nowhere.yaml"], ["nowhere.yaml", "not found"]),
     (None, ["--env", "{tmp}/nowhere.png"], ["nowhere.png"]),
