@@ -105,5 +105,6 @@ class SystemParams:
     """A UWB contact is remembered for this many steps."""
     lost_after: int = 40
     """A robot not heard from for this many steps leaves its swarm."""
-    swarm_agents: int = 6
-    """Size of the swarm-agent pool: at most this many swarms exist at once."""
+    swarm_agents: int = 4
+    """Size of the swarm-agent pool: at most this many swarms exist at once. With th_b = 10
+    and th_i = 3, 20 robots split into at most four swarms of five."""
