@@ -201,8 +201,12 @@ def ir_world(pos, heading, occupied, p, out):
 
 @njit(cache=True)
 def cover_world(pos, heading, alive, ir_true, explorable, explored, p):
-    """Mark cells under each body and along each IR beam (up to its hit) as explored."""
+    """Mark cells under each body and along each IR beam (up to its hit) as explored.
+
+    Returns how many cells became explored.
+    """
     rows, cols = explorable.shape
+    new = 0
     res = p.resolution
     r = p.radius
     reach = int(np.ceil(r / res)) + 1
@@ -217,8 +221,9 @@ def cover_world(pos, heading, alive, ir_true, explorable, explored, p):
                     continue
                 dx = max(c * res - x, x - (c + 1) * res, 0.0)
                 dy = max(rr * res - y, y - (rr + 1) * res, 0.0)
-                if dx * dx + dy * dy < r * r:
+                if dx * dx + dy * dy < r * r and not explored[rr * cols + c]:
                     explored[rr * cols + c] = True
+                    new += 1
         beam = ir_true[i] if np.isfinite(ir_true[i]) else p.ir_range
         ch, sh = np.cos(heading[i]), np.sin(heading[i])
         for k in range(p.ir_samples):
@@ -227,8 +232,11 @@ def cover_world(pos, heading, alive, ir_true, explorable, explored, p):
                 break
             br = int(np.floor((y + sh * t) / res))
             bc = int(np.floor((x + ch * t) / res))
-            if 0 <= br < rows and 0 <= bc < cols and explorable[br, bc]:
+            if 0 <= br < rows and 0 <= bc < cols and explorable[br, bc] \
+                    and not explored[br * cols + bc]:
                 explored[br * cols + bc] = True
+                new += 1
+    return new
 
 
 @njit(cache=True)
@@ -281,8 +289,8 @@ def observe_world(seed, step, pos, heading, alive, target, ir_true, occupied, p,
 
 @njit(cache=True)
 def step_worlds(seeds, step, pos, heading, alive, kind, value, target, collisions,
-                explored, blocked, occupied, explorable, p, collided, odom_value,
-                ir, uwb_range, uwb_bearing, uwb_rel_heading):
+                explored, explored_count, blocked, occupied, explorable, p, collided,
+                odom_value, ir, uwb_range, uwb_bearing, uwb_rel_heading):
     """Advance every world one step in place and write the new observations."""
     n_worlds, n = alive.shape
     ir_true = np.empty(n)
@@ -314,6 +322,7 @@ def step_worlds(seeds, step, pos, heading, alive, kind, value, target, collision
             if hit[i]:
                 collisions[w, i] += 1
         ir_world(pos[w], heading[w], occupied, p, ir_true)
-        cover_world(pos[w], heading[w], alive[w], ir_true, explorable, explored[w], p)
+        explored_count[w] += cover_world(pos[w], heading[w], alive[w], ir_true, explorable,
+                                         explored[w], p)
         observe_world(seeds[w], step + 1, pos[w], heading[w], alive[w], target[w], ir_true,
                       occupied, p, ir[w], uwb_range[w], uwb_bearing[w], uwb_rel_heading[w])

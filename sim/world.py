@@ -132,6 +132,7 @@ class World:
         shape = (self.n_worlds, n_robots)
         self.alive = np.ones(shape, dtype=bool)
         self.explored = np.zeros((self.n_worlds, grid.rows * grid.cols), dtype=bool)
+        self._explored_count = np.zeros(self.n_worlds, dtype=np.int64)
         self.collisions = np.zeros(shape, dtype=np.int64)
         self.last_obs = self._initial_observation()
 
@@ -160,8 +161,9 @@ class World:
         p = self._params
         for w in range(self.n_worlds):
             kernels.ir_world(self.pos[w], self.heading[w], self._occupied, p, ir_true)
-            kernels.cover_world(self.pos[w], self.heading[w], self.alive[w], ir_true,
-                                self._explorable, self.explored[w], p)
+            self._explored_count[w] = kernels.cover_world(
+                self.pos[w], self.heading[w], self.alive[w], ir_true, self._explorable,
+                self.explored[w], p)
             kernels.observe_world(self.seeds[w], 0, self.pos[w], self.heading[w], self.alive[w],
                                   obs.uwb_target[w], ir_true, self._occupied, p, obs.ir[w],
                                   obs.uwb_range[w], obs.uwb_bearing[w], obs.uwb_rel_heading[w])
@@ -189,7 +191,8 @@ class World:
         value = np.asarray(value, dtype=np.float64).reshape(shape)
         kernels.step_worlds(self.seeds, self.step_count, self.pos, self.heading, self.alive,
                             obs.odom_kind, value, obs.uwb_target, self.collisions,
-                            self.explored, self._blocked, self._occupied, self._explorable,
+                            self.explored, self._explored_count, self._blocked,
+                            self._occupied, self._explorable,
                             self._params, obs.collided, obs.odom_value, obs.ir, obs.uwb_range,
                             obs.uwb_bearing, obs.uwb_rel_heading)
         self.step_count += 1
@@ -197,8 +200,8 @@ class World:
         return obs
 
     def explored_counts(self) -> np.ndarray:
-        """Explored explorable cells per world, shape (W,)."""
-        return np.count_nonzero(self.explored, axis=1)
+        """Explored explorable cells per world, shape (W,) (counted as cells get explored)."""
+        return self._explored_count.copy()
 
     def explored_mask(self, world: int = 0) -> np.ndarray:
         """The explored mask of one world as a (rows, cols) bool array."""

@@ -860,3 +860,15 @@ def test_an_unknown_command_kind_is_refused():
     with pytest.raises(ValueError, match="kind of world 0 robot 0 is -1"):
         world.step(np.array([[-1, IDLE]]), np.zeros((1, 2)), np.full((1, 2), -1))
     assert world.step_count == 0
+
+
+def test_the_explored_count_kept_by_the_kernel_equals_the_mask() -> None:
+    from sim.maps import builtin_map
+
+    world = World(builtin_map("C"), 20, [3, 4])
+    for t in range(150):
+        u = rng.uniform(np.array([[3], [4]]), np.arange(20)[None, :], t, 4)
+        kind = np.where(u < 0.7, DRIVE, ROTATE)
+        value = np.where(kind == DRIVE, 0.05, 3.0 * u - 1.5)
+        world.step(kind, value, np.full((2, 20), -1))
+        assert world.explored_counts().tolist() == np.count_nonzero(world.explored, 1).tolist()
