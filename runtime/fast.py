@@ -25,7 +25,7 @@ from agents.system import Contacts, SwarmStats, SystemAgent
 from runtime.config import RunConfig
 from runtime.record import EpisodeRecord
 from sim.maps import GridMap
-from sim.world import NO_TARGET, World
+from sim.world import World
 
 
 @dataclass
@@ -348,5 +348,3 @@ def run_fast(cfg: RunConfig, grid: GridMap, seeds: Sequence[int] | None = None,
     seeds = [cfg.run.seed] if seeds is None else list(seeds)
     return FastRunner(cfg, grid, seeds, record).run(cfg.run.steps)
 
-
-__all__ = ["NO_TARGET", "FastRunner", "run_fast"]
