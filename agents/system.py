@@ -22,9 +22,10 @@ Our rule (the paper gives the flow, not the thresholds), evaluated every
 Swarms involved in a branch or merge do not restructure again for ``cooldown`` steps.
 Every change is an :class:`Event` with its step and reason.
 
-Each swarm is served by one agent of a pool of ``swarm_agents`` swarm-agent processes; the
-plan names it. A branch needs a free live agent. When a swarm's agent is gone (its process
-died), the lowest free live agent takes the swarm over at once (a ``failover`` event).
+Each swarm is served by one agent of a pool of ``swarm_agents`` + 1 swarm-agent processes
+(one standby); the plan names it. A branch needs a free live agent and fewer than
+``swarm_agents`` swarms. When a swarm's agent is gone (its process died), the lowest free live
+agent, the standby included, takes the swarm over at once (a ``failover`` event).
 """
 
 from __future__ import annotations
@@ -152,8 +153,11 @@ class SystemAgent:
                  "agent": s.agent} for s in sorted(self.swarms.values(), key=lambda s: s.sid)]
 
     def _free_agent(self, live: set[int]) -> int | None:
+        """The lowest live pool agent serving no swarm. The pool is ``swarm_agents`` agents
+        plus a standby (index ``swarm_agents``), so a failover finds one even while all of
+        ``swarm_agents`` swarms exist; branching is capped by the swarm count instead."""
         busy = {s.agent for s in self.swarms.values()}
-        free = sorted(a for a in live if a not in busy and a < self.params.swarm_agents)
+        free = sorted(a for a in live if a not in busy and a <= self.params.swarm_agents)
         return free[0] if free else None
 
     def _failover(self, t: int, live: set[int], new: list[Event]) -> None:
@@ -278,7 +282,7 @@ class SystemAgent:
             if st is None or len(s.members) < p.th_b or t - s.changed < p.cooldown:
                 continue
             agent = self._free_agent(self.live)
-            if agent is None:
+            if agent is None or len(self.swarms) >= p.swarm_agents:
                 return
             sector = self._branch_sector(st)
             if sector is None:
