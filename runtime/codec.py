@@ -13,8 +13,9 @@ but :class:`Rejected`, whose ``kind`` is one of :data:`DECODE_KINDS`:
 - ``nonfinite``: NaN or infinity in a float field,
 - ``range``: a number outside its range, a string or list longer than allowed.
 
-Receivers add two kinds of their own (:data:`RECEIVER_KINDS`): ``stale`` (a step older than the
-one awaited) and ``sender`` (a message whose id disagrees with its key, or an unknown id).
+Receivers add kinds of their own (:data:`RECEIVER_KINDS`): ``stale`` (a step older than the
+one awaited), ``future`` (a step too far ahead of the receiver's) and ``sender`` (a message
+whose id disagrees with its key, or an unknown id).
 :class:`Rejections` counts rejections per (role, kind) and logs the first of each.
 
 To add or change a message type, edit the ``SCHEMAS`` table at the bottom of this module; bump
@@ -46,7 +47,7 @@ FREE_MAP_DEPTH = 4
 
 FIELD_KINDS = ("int", "float", "bool", "str", "list", "tuple", "map", "free")
 DECODE_KINDS = ("oversized", "malformed", "version", "type", "schema", "nonfinite", "range")
-RECEIVER_KINDS = ("stale", "sender")
+RECEIVER_KINDS = ("stale", "future", "sender")
 KINDS = DECODE_KINDS + RECEIVER_KINDS
 
 log = logging.getLogger(__name__)
