@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import logging
 import multiprocessing
+import os
 import signal
 import socket
 import threading
@@ -213,7 +214,27 @@ def zenoh_config(mode: str, connect: Sequence[str] = (), listen: Sequence[str] =
         conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    for path, value in _env_overrides().items():
+        conf.insert_json5(path, json.dumps(value))
     return conf
+
+
+ZENOH_ENV = "SWARMRT_ZENOH_CONFIG"
+"""Environment variable with extra Zenoh settings: a JSON object of config path -> value, e.g.
+``{"transport/link/tx/lease": 3000}`` (docker-compose.yml sets it for real networks)."""
+
+
+def _env_overrides() -> dict[str, Any]:
+    text = os.environ.get(ZENOH_ENV, "").strip()
+    if not text:
+        return {}
+    try:
+        values = json.loads(text)
+    except ValueError as err:
+        raise ValueError(f"{ZENOH_ENV}: not JSON ({err})") from None
+    if not isinstance(values, dict):
+        raise ValueError(f"{ZENOH_ENV}: expected a JSON object of config path -> value")
+    return values
 
 
 def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
