@@ -42,8 +42,11 @@ FAULT_LEAD = 2
 class Simulator:
     """The sim role: world, joins, lockstep barrier, recording and outputs."""
 
-    def __init__(self, node: Node, out_dir: Path, pool: int) -> None:
+    def __init__(self, node: Node, out_dir: Path, pool: int,
+                 wait_telemetry: bool = False) -> None:
         self.node = node
+        self.wait_telemetry = wait_telemetry
+        self.telemetry_alive = False
         self.cfg = node.cfg
         self.out_dir = out_dir
         self.pool = pool
@@ -118,7 +121,9 @@ class Simulator:
         """Robots count as alive by their body link; agents by their radio link."""
         role = key.split("/alive/", 1)[-1]
         with self.lock:
-            if role.startswith("robot/"):
+            if role == "telemetry" and link == "body":
+                self.telemetry_alive = alive
+            elif role.startswith("robot/"):
                 if link != "body":
                     return
                 rid = int(role.split("/")[1])
@@ -159,12 +164,14 @@ class Simulator:
     # -- the episode ----------------------------------------------------------------------
 
     def wait_ready(self) -> None:
-        """Wait until every robot, the system agent and the pool are up."""
+        """Wait until every robot, the system agent and the pool (and the telemetry bridge,
+        if asked: it records from step 0 then) are up."""
         deadline = time.monotonic() + self.cfg.runtime.ready_timeout
         while time.monotonic() < deadline:
             with self.lock:
                 ready = (len(self.robot_alive) >= self.n and self.system_alive
-                         and len(self.agents_alive) >= self.pool)
+                         and len(self.agents_alive) >= self.pool
+                         and (self.telemetry_alive or not self.wait_telemetry))
             if ready:
                 return
             time.sleep(0.05)
@@ -173,7 +180,9 @@ class Simulator:
                 f"not ready after {self.cfg.runtime.ready_timeout:.0f} s: "
                 f"{len(self.robot_alive)}/{self.n} robots, system agent "
                 f"{'up' if self.system_alive else 'missing'}, "
-                f"{len(self.agents_alive)}/{self.pool} swarm agents")
+                f"{len(self.agents_alive)}/{self.pool} swarm agents"
+                + (", telemetry missing" if self.wait_telemetry and not self.telemetry_alive
+                   else ""))
 
     def run(self) -> dict[str, Any]:
         """The whole episode; returns the result summary."""
@@ -259,7 +268,12 @@ class Simulator:
         plan = mail.get(k.plan(), t)
         if plan is not None:
             self.plan = plan
-            self.record.events.extend(plan["events"])
+            from runtime.telemetry_process import event_message
+
+            for event in plan["events"]:  # branch, merge, lost, join, failover, ...
+                self.record.events.append(event)
+                self.node.body_bus.publish(self.node.keys.telemetry("event"),
+                                           event_message(event))
         return reported, swarms, plan is not None
 
     def _done_roles(self, t: int) -> set[str]:
@@ -363,14 +377,14 @@ def _unflat(links: dict[str, int]) -> dict[str, dict[str, int]]:
 
 
 def run_sim(body: str, radio: str, run_id: str, config: Path, out_dir: Path,
-            pool: int) -> int:
+            pool: int, wait_telemetry: bool = False) -> int:
     """The sim process's main."""
     from runtime.node import load_run_config
 
     cfg = load_run_config(config)
     node = Node("sim", run_id, cfg, body=body, radio=radio)
     tokens = [bus.declare_alive(node.keys.alive("sim")) for bus in node.buses]
-    sim = Simulator(node, out_dir, pool)
+    sim = Simulator(node, out_dir, pool, wait_telemetry)
     try:
         result = sim.run()
     finally:
@@ -389,10 +403,13 @@ def add_sim_command(sub, connect_options) -> None:
     connect_options(p)
     p.add_argument("--out", type=Path, required=True, help="output directory")
     p.add_argument("--pool", type=int, required=True, help="swarm agents to wait for")
+    p.add_argument("--wait-telemetry", action="store_true",
+                   help="also wait for the telemetry bridge before step 0 (compose)")
 
     def main(a: argparse.Namespace) -> int:
         from runtime.processes import _role, endpoints
 
-        return _role("sim", lambda: run_sim(*endpoints(a), a.run_id, a.config, a.out, a.pool))
+        return _role("sim", lambda: run_sim(*endpoints(a), a.run_id, a.config, a.out, a.pool,
+                                            a.wait_telemetry))
 
     p.set_defaults(func=main)
