@@ -241,17 +241,43 @@ def cmd_up(args: argparse.Namespace) -> int:
 
 
 def cmd_fault(args: argparse.Namespace) -> int:
-    """``swarmrt fault``: change the radio impairment of a running run, live."""
-    from runtime import codec
+    """``swarmrt fault``: change the radio impairment of a running run, live, or break its
+    network / containers (docker-compose runs; :mod:`runtime.netfault`)."""
+    from runtime import codec, netfault
     from runtime.bus import ZenohBus
     from runtime.keys import Keys
 
+    project = args.project or netfault.default_project()
+    if args.action in netfault.NET_ACTIONS:
+        done, warning = netfault.run(
+            args.action, project, container=args.container, robot=args.robot,
+            service=args.service, index=args.index, network_=args.network, loss=args.loss,
+            rate=args.rate, burst=args.burst, latency=args.latency, connect=args.connect,
+            run_id=args.run_id)
+        print(f"fault {args.action} {json.dumps(done, sort_keys=True)} done in project "
+              f"{project}")
+        if warning:
+            print(f"swarmrt fault: warning: {warning}", file=sys.stderr)
+        return 0
     info_path = args.run / "run.json"
-    try:
-        info = json.loads(info_path.read_text())
-    except (OSError, ValueError):
-        raise ValueError(f"no running run at {args.run} ({info_path} missing or unreadable); "
-                         "start one with `swarmrt up --out DIR`") from None
+    if args.connect:
+        endpoint, run_id = args.connect, args.run_id or "swarm"
+    elif args.project or not info_path.exists():
+        # a compose run: the named project, or the one compose would use here
+        try:
+            endpoint, run_id = netfault.endpoint(project)
+        except netfault.NetFaultError as err:
+            raise ValueError(f"no running run: {args.run}/run.json does not exist (start one "
+                             f"with `swarmrt up --out DIR`), and {err}; or name a router with "
+                             "--connect") from None
+        run_id = args.run_id or run_id
+    else:
+        try:
+            info = json.loads(info_path.read_text())
+        except (OSError, ValueError):
+            raise ValueError(f"no running run at {args.run} ({info_path} unreadable); start "
+                             "one with `swarmrt up --out DIR`") from None
+        endpoint, run_id = info["endpoint"], args.run_id or info["run_id"]
     fault_args: dict[str, Any] = {}
     for name in ("loss", "delay", "jitter"):
         value = getattr(args, name)
@@ -263,14 +289,14 @@ def cmd_fault(args: argparse.Namespace) -> int:
         fault_args["keys"] = args.keys
     if args.duration is not None:
         fault_args["duration"] = args.duration
-    bus = ZenohBus(info["endpoint"])
+    bus = ZenohBus(endpoint)
     try:
         payload = codec.encode("fault", step=0, action=args.action, args=fault_args)
-        bus.publish(Keys(info["run_id"]).admin("fault"), payload)
+        bus.publish(Keys(run_id).admin("fault"), payload)
         time.sleep(0.2)
     finally:
         bus.close()
-    print(f"fault {args.action} {json.dumps(fault_args)} sent to run {info['run_id']}")
+    print(f"fault {args.action} {json.dumps(fault_args)} sent to run {run_id}")
     return 0
 
 
@@ -280,11 +306,33 @@ def add_launcher_commands(sub, add_run_options) -> None:
     add_run_options(p)
     p.set_defaults(func=cmd_up)
 
-    p = sub.add_parser("fault", help="inject or heal a radio fault in a running run")
-    p.add_argument("action", choices=("loss", "delay", "partition", "heal"))
+    from runtime.netfault import NET_ACTIONS, NETWORKS
+
+    p = sub.add_parser("fault", help="inject or heal a fault in a running run: radio "
+                       "impairment (loss, delay, partition, heal) or, in a docker-compose run, "
+                       "network and container faults")
+    p.add_argument("action", choices=("loss", "delay", "partition", "heal", *NET_ACTIONS))
     p.add_argument("--run", type=Path, default=Path("results/latest"),
                    help="the run's output directory (holds run.json)")
-    p.add_argument("--loss", type=float, help="drop probability (action loss)")
+    p.add_argument("--project", "-p",
+                   help="docker-compose project of the run (default: COMPOSE_PROJECT_NAME or "
+                        "the current directory's name, as compose does)")
+    p.add_argument("--connect", help="a router of the run, e.g. tcp/127.0.0.1:7447 (instead "
+                                     "of --run / --project)")
+    p.add_argument("--run-id", help="the run id (default: from run.json, the compose sim's "
+                                    "SWARMRT_RUN_ID, or 'swarm')")
+    p.add_argument("--container", help="network faults: the target container's name or id")
+    p.add_argument("--robot", type=int, help="network faults: the container of this robot id")
+    p.add_argument("--service", help="network faults: the target service, e.g. swarm-agent-1")
+    p.add_argument("--index", type=int, help="with --service: the replica number (1, 2, ...)")
+    p.add_argument("--network", choices=NETWORKS, default="radio",
+                   help="cut-radio / heal-radio / net-loss / bandwidth / net-heal: which "
+                        "network (default radio)")
+    p.add_argument("--rate", help="bandwidth: e.g. 100kbit")
+    p.add_argument("--burst", default="32kb", help="bandwidth: tbf bucket (default 32kb)")
+    p.add_argument("--latency", default="400ms",
+                   help="bandwidth: longest a packet may wait in the bucket (default 400ms)")
+    p.add_argument("--loss", type=float, help="drop probability (actions loss, net-loss)")
     p.add_argument("--delay", type=int, help="extra steps (action delay)")
     p.add_argument("--jitter", type=int, help="uniform extra 0..J steps (action delay)")
     p.add_argument("--between", nargs=2, metavar=("A", "B"),

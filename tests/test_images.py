@@ -1,39 +1,19 @@
 """The swarmrt image, built offline by deploy/build-images.sh (no registry, no index in the build).
 
-Skips when Docker is unusable, unless REQUIRE_DOCKER=1 (CI), which turns that into a failure.
+The ``image`` fixture (tests/conftest.py) builds it once per session; it skips when Docker is
+unusable, unless REQUIRE_DOCKER=1 (CI), which turns that into a failure.
 """
 
 from __future__ import annotations
 
-import json
-import os
-import shutil
 import subprocess
 import time
-from pathlib import Path
 
 import pytest
 
 pytestmark = pytest.mark.docker
 
-ROOT = Path(__file__).resolve().parents[1]
-BUILD_SCRIPT = ROOT / "deploy" / "build-images.sh"
 IMAGE = "swarmrt:latest"
-BUILD_TIMEOUT_S = 1800  # a cold build (debootstrap + wheel download) takes a few minutes
-
-
-def _docker_unusable_reason() -> str | None:
-    if shutil.which("docker") is None:
-        return "the docker CLI is not installed"
-    try:
-        info = subprocess.run(
-            ["docker", "info"], capture_output=True, text=True, timeout=60, check=False
-        )
-    except subprocess.TimeoutExpired:
-        return "`docker info` timed out"
-    if info.returncode != 0:
-        return f"`docker info` failed: {(info.stderr or info.stdout).strip()[-300:]}"
-    return None
 
 
 def _docker(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
@@ -59,34 +39,6 @@ def _ok(proc: subprocess.CompletedProcess[str]) -> str:
         f"exit {proc.returncode}\nstdout:\n{proc.stdout[-2000:]}\nstderr:\n{proc.stderr[-2000:]}"
     )
     return proc.stdout
-
-
-@pytest.fixture(scope="session")
-def image() -> dict:
-    """Build the images once per session; returns `docker image inspect` of swarmrt:latest."""
-    reason = _docker_unusable_reason()
-    if reason is not None:
-        if os.environ.get("REQUIRE_DOCKER") == "1":
-            pytest.fail(f"REQUIRE_DOCKER=1 but Docker is unusable: {reason}", pytrace=False)
-        pytest.skip(f"Docker is unusable: {reason} (set REQUIRE_DOCKER=1 to fail instead)")
-    try:
-        build = subprocess.run(
-            [str(BUILD_SCRIPT)],
-            cwd=ROOT,
-            capture_output=True,
-            text=True,
-            timeout=BUILD_TIMEOUT_S,
-            check=False,
-        )
-    except subprocess.TimeoutExpired:
-        pytest.fail(f"{BUILD_SCRIPT} did not finish within {BUILD_TIMEOUT_S}s", pytrace=False)
-    if build.returncode != 0:
-        pytest.fail(
-            f"{BUILD_SCRIPT} failed (exit {build.returncode}):\n"
-            f"{build.stdout[-3000:]}\n{build.stderr[-5000:]}",
-            pytrace=False,
-        )
-    return json.loads(_ok(_docker("image", "inspect", IMAGE)))[0]
 
 
 def test_cli_help(image: dict) -> None:

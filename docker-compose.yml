@@ -1,0 +1,177 @@
+# swarmrt as containers: two Zenoh routers, the simulator, the system agent, a pool of swarm
+# agents, N robots and the telemetry bridge, on two networks (DESIGN §3, §6):
+#
+#   body   sim <-> robots (sensors, actuators, clock, telemetry): never impaired
+#   radio  robots <-> swarm agents <-> system agent (reports, swarm commands, plans)
+#
+# The sim and the robots are on both networks, the agents on radio only, the telemetry on
+# body only, so cutting a robot's radio (`swarmrt fault cut-radio ...`) leaves its body working.
+#
+#   make images                                   # swarmrt:latest, built offline
+#   docker-compose up                             # one episode; every service exits when done
+#   docker-compose up --scale robot=12            # with [run] robots = 12 in the run config
+#   docker-compose down -v                        # remove containers, networks, the cache volume
+#
+# Outputs (result.json, coverage.csv, events.csv, final_map.png, config.json, run.rrd) go to
+# SWARMRT_RESULTS (default ./results/compose). Every variable below has a default; see
+# deploy/README.md ("Compose") for the list, scaling, faults and streaming to a Rerun viewer.
+#
+# Works with docker-compose v1 (>= 1.29) and `docker compose` v2 (the Compose Specification:
+# no `version:` key, depends_on conditions, `scale`).
+
+# Zenoh over real networks (runtime/bus.py reads SWARMRT_ZENOH_CONFIG): a 3 s lease (the
+# default 10 s lets a cut link's queue fill up first), and a router gives up on a stuck link
+# after 1 s instead of 5 s (a blocked push to one cut robot stalls the radio for everyone).
+x-zenoh: &zenoh >-
+  {"transport/link/tx/lease": 3000,
+  "transport/link/tx/queue/congestion_control/block/wait_before_close": 1000000}
+
+x-role: &role
+  image: ${SWARMRT_IMAGE:-swarmrt:latest}
+  # The image's entrypoint runs `swarmrt "$@"` behind tini (signals reach the role).
+  restart: "no"
+  depends_on: &role-deps
+    prepare:
+      condition: service_completed_successfully
+    router-body:
+      condition: service_healthy
+    router-radio:
+      condition: service_healthy
+  environment: &role-env
+    SWARMRT_CONFIG: /etc/swarmrt/run.toml
+    SWARMRT_RUN_ID: ${SWARMRT_RUN_ID:-swarm}
+    SWARMRT_BODY: tcp/router-body:7447
+    SWARMRT_RADIO: tcp/router-radio:7447
+    SWARMRT_LOG: ${SWARMRT_LOG:-INFO}
+    SWARMRT_ZENOH_CONFIG: *zenoh
+    # numba kernels compiled once by `prepare`, loaded from the shared cache by every role.
+    NUMBA_CACHE_DIR: /cache/numba
+  volumes:
+    - ${SWARMRT_CONFIG_FILE:-./deploy/compose.toml}:/etc/swarmrt/run.toml:ro
+    - numba-cache:/cache
+  # The image's default probe imports numpy, zenoh, ... every 30 s: too much CPU times 15
+  # containers on a small machine. The sim notices a dead role by its liveliness token.
+  healthcheck:
+    disable: true
+
+x-router: &router
+  image: ${SWARMRT_IMAGE:-swarmrt:latest}
+  restart: "no"
+  environment:
+    SWARMRT_RUN_ID: ${SWARMRT_RUN_ID:-swarm}
+    SWARMRT_LOG: ${SWARMRT_LOG:-INFO}
+    SWARMRT_ZENOH_CONFIG: *zenoh
+  # Routes until the sim's liveliness token has come and gone (the episode is over), so
+  # `docker-compose up` returns by itself.
+  command: ["router", "--listen", "tcp/0.0.0.0:7447", "--exit-with-sim"]
+  healthcheck:
+    test: ["CMD", "python", "-c",
+           "import socket; socket.create_connection(('127.0.0.1', 7447), 1).close()"]
+    interval: 2s
+    timeout: 2s
+    retries: 30
+    start_period: 30s
+
+services:
+  # One-shot, as root: lets uid 1000 (the image's user) write the results directory and the
+  # numba cache, and compiles every kernel into the cache once (instead of once per container).
+  prepare:
+    image: ${SWARMRT_IMAGE:-swarmrt:latest}
+    restart: "no"
+    user: "0:0"
+    entrypoint: ["/bin/sh", "-ec"]
+    command:
+      - |
+        mkdir -p /cache/numba
+        setpriv --reuid 1000 --regid 1000 --clear-groups test -w /results || chown 1000:1000 /results
+        python -c 'from runtime.config import load; from runtime.launcher import warm_up; warm_up(load("/etc/swarmrt/run.toml"))'
+        chown -R 1000:1000 /cache
+    environment:
+      NUMBA_CACHE_DIR: /cache/numba
+    volumes:
+      - ${SWARMRT_CONFIG_FILE:-./deploy/compose.toml}:/etc/swarmrt/run.toml:ro
+      - ${SWARMRT_RESULTS:-./results/compose}:/results
+      - numba-cache:/cache
+    network_mode: none
+    healthcheck:
+      disable: true
+
+  router-body:
+    <<: *router
+    networks: [body]
+    # Published on the host's loopback only: `swarmrt fault` reaches the run through it.
+    ports: ["127.0.0.1:${SWARMRT_BODY_PORT:-7447}:7447"]
+
+  router-radio:
+    <<: *router
+    networks: [radio]
+    ports: ["127.0.0.1:${SWARMRT_RADIO_PORT:-7448}:7447"]
+
+  sim:
+    <<: *role
+    # --pool = [system] swarm_agents + 1 = the swarm-agent services below.
+    command: ["sim", "--out", "/results", "--pool", "3", "--wait-telemetry"]
+    networks: [body, radio]
+    volumes:
+      - ${SWARMRT_CONFIG_FILE:-./deploy/compose.toml}:/etc/swarmrt/run.toml:ro
+      - ${SWARMRT_RESULTS:-./results/compose}:/results
+      - numba-cache:/cache
+    depends_on:
+      <<: *role-deps
+      telemetry:
+        condition: service_started
+
+  system-agent:
+    <<: *role
+    command: ["system-agent"]
+    networks: [radio]
+
+  # The swarm-agent pool: one service per index (the system agent assigns swarms by index and
+  # fails a swarm over to a free live agent when its agent dies).
+  swarm-agent-0:
+    <<: *role
+    command: ["swarm-agent", "--index", "0"]
+    networks: [radio]
+
+  swarm-agent-1:
+    <<: *role
+    command: ["swarm-agent", "--index", "1"]
+    networks: [radio]
+
+  swarm-agent-2:
+    <<: *role
+    command: ["swarm-agent", "--index", "2"]
+    networks: [radio]
+
+  # Robots ask the sim for a free id, so replicas need no index; a restarted robot container
+  # claims a failed id back. The count must equal [run] robots of the run config.
+  robot:
+    <<: *role
+    command: ["robot"]
+    networks: [body, radio]
+    scale: ${SWARMRT_ROBOTS:-8}
+
+  telemetry:
+    <<: *role
+    depends_on:
+      prepare:
+        condition: service_completed_successfully
+      router-body:
+        condition: service_healthy
+    # save: /results/run.rrd. connect: stream to a viewer on the host, e.g.
+    #   SWARMRT_RERUN=connect SWARMRT_RERUN_URL=rerun+http://host.docker.internal:9876/proxy
+    command: ["telemetry", "--out", "/results", "--rerun", "${SWARMRT_RERUN:-save}",
+              "--url", "${SWARMRT_RERUN_URL:-rerun+http://host.docker.internal:9876/proxy}"]
+    networks: [body]
+    extra_hosts: ["host.docker.internal:host-gateway"]
+    volumes:
+      - ${SWARMRT_CONFIG_FILE:-./deploy/compose.toml}:/etc/swarmrt/run.toml:ro
+      - ${SWARMRT_RESULTS:-./results/compose}:/results
+      - numba-cache:/cache
+
+networks:
+  body:
+  radio:
+
+volumes:
+  numba-cache:
