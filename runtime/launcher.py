@@ -183,7 +183,8 @@ class Launcher:
         if tele is not None and tele.proc is not None:
             _wait(tele.proc, 15.0)
         order = [c for c in self.children.values() if c.role != "router"]
-        order.append(self.children["router"]) if "router" in self.children else None
+        if "router" in self.children:
+            order.append(self.children["router"])
         for child in order:
             if child.proc is not None and child.proc.poll() is None:
                 _signal(child.proc, signal.SIGTERM)
@@ -290,12 +291,24 @@ def cmd_fault(args: argparse.Namespace) -> int:
     if args.duration is not None:
         fault_args["duration"] = args.duration
     bus = ZenohBus(endpoint)
+    keys = Keys(run_id)
+    answers: list[dict[str, Any]] = []
     try:
+        if args.action == "show":
+            bus.subscribe(keys.admin("state"),
+                          lambda k, p: answers.append(codec.decode(p, "fault")))
         payload = codec.encode("fault", step=0, action=args.action, args=fault_args)
-        bus.publish(Keys(run_id).admin("fault"), payload)
-        time.sleep(0.2)
+        bus.publish(keys.admin("fault"), payload)
+        deadline = time.monotonic() + (3.0 if args.action == "show" else 0.2)
+        while time.monotonic() < deadline and not answers:
+            time.sleep(0.05)
     finally:
         bus.close()
+    if args.action == "show":
+        if not answers:
+            raise ValueError(f"run {run_id} did not answer `show` within 3 s (is it running?)")
+        print(json.dumps({"step": answers[0]["step"], **answers[0]["args"]}, indent=2))
+        return 0
     print(f"fault {args.action} {json.dumps(fault_args)} sent to run {run_id}")
     return 0
 
@@ -311,7 +324,8 @@ def add_launcher_commands(sub, add_run_options) -> None:
     p = sub.add_parser("fault", help="inject or heal a fault in a running run: radio "
                        "impairment (loss, delay, partition, heal) or, in a docker-compose run, "
                        "network and container faults")
-    p.add_argument("action", choices=("loss", "delay", "partition", "heal", *NET_ACTIONS))
+    p.add_argument("action", choices=("loss", "delay", "partition", "heal", "show",
+                                       *NET_ACTIONS))
     p.add_argument("--run", type=Path, default=Path("results/latest"),
                    help="the run's output directory (holds run.json)")
     p.add_argument("--project", "-p",

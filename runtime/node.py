@@ -280,27 +280,9 @@ class Node:
         if send_stats and not self.sim_gone:
             try:
                 self.publish(self.keys.role_stats(self.name), "role_stats",
-                             {"step": self.t, "role": self.name, **_flat(self.counters())})
+                             {"step": self.t, "role": self.name, **self.counters()})
                 time.sleep(0.05)
             except Exception as err:  # exit must not fail on a dead bus
                 log.warning("%s: could not send its counters: %s", self.name, err)
         for bus in self.buses:
             bus.close()
-
-
-def _flat(counters: Message) -> Message:
-    links = {f"{link}.{event}": n for link, events in counters["links"].items()
-             for event, n in events.items()}
-    rejected = {"/".join(map(str, k)) if isinstance(k, tuple) else str(k): v
-                for k, v in _items(counters["rejected"])}
-    return {"links": links, "rejected": rejected}
-
-
-def _items(d: Any):
-    if isinstance(d, dict):
-        for k, v in d.items():
-            if isinstance(v, dict):
-                for k2, v2 in _items(v):
-                    yield f"{k}/{k2}", v2
-            else:
-                yield k, v

@@ -148,8 +148,20 @@ class Simulator:
         msg = self.node.rejections.decode("sim", key, payload, "fault")
         if msg is None:
             return
+        if msg["action"] == "show":
+            self._show()
+            return
         with self.lock:
             self.pending_faults.append({"action": msg["action"], "args": msg["args"]})
+
+    def _show(self) -> None:
+        """Answer ``swarmrt fault show`` on admin/state: the impairment rules in force."""
+        with self.lock:
+            rules = json.loads(json.dumps(self.node.model.describe()))
+            step = self.record.steps
+        payload = codec.encode("fault", step=step, action="state", args={"rules": rules})
+        for bus in self.node.buses:
+            bus.publish(self.node.keys.admin("state"), payload)
 
     def _on_net(self, key: str, payload: bytes) -> None:
         """A network-level fault or heal done outside the run (``swarmrt fault cut-radio``,
@@ -355,8 +367,8 @@ class Simulator:
         rejected: dict[str, Any] = {"sim": self.node.rejections.as_dict().get("sim", {})}
         with self.lock:
             for role, stats in sorted(self.role_stats.items()):
-                links.merge(_unflat(stats["links"]))
-                rejected[role] = stats["rejected"]
+                links.merge(stats["links"])
+                rejected[role] = stats["rejected"].get(role, {})
         rec.extra.update({
             "links": links.as_dict(), "rejected": rejected, "partial": partial,
             "failed_robots": sorted(self.failed),
@@ -366,14 +378,6 @@ class Simulator:
         })
         return write_run(self.out_dir, self.grid, self.world.explored_mask(0), rec,
                          self.cfg.to_dict(), figure=not partial)
-
-
-def _unflat(links: dict[str, int]) -> dict[str, dict[str, int]]:
-    out: dict[str, dict[str, int]] = {}
-    for name, n in links.items():
-        link, _, event = name.partition(".")
-        out.setdefault(link, {})[event] = int(n)
-    return out
 
 
 def run_sim(body: str, radio: str, run_id: str, config: Path, out_dir: Path,
