@@ -49,6 +49,9 @@ x-role: &role
   volumes:
     - ${SWARMRT_CONFIG_FILE:-./deploy/compose.toml}:/etc/swarmrt/run.toml:ro
     - numba-cache:/cache
+  # The image declares VOLUME /results: roles that write no results get a tmpfs there
+  # instead of an anonymous volume each.
+  tmpfs: [/results]
   # The image's default probe imports numpy, zenoh, ... every 30 s: too much CPU times 15
   # containers on a small machine. The sim notices a dead role by its liveliness token.
   healthcheck:
@@ -64,6 +67,7 @@ x-router: &router
   # Routes until the sim's liveliness token has come and gone (the episode is over), so
   # `docker-compose up` returns by itself.
   command: ["router", "--listen", "tcp/0.0.0.0:7447", "--exit-with-sim"]
+  tmpfs: [/results]
   healthcheck:
     test: ["CMD", "python", "-c",
            "import socket; socket.create_connection(('127.0.0.1', 7447), 1).close()"]
@@ -116,6 +120,7 @@ services:
       - ${SWARMRT_CONFIG_FILE:-./deploy/compose.toml}:/etc/swarmrt/run.toml:ro
       - ${SWARMRT_RESULTS:-./results/compose}:/results
       - numba-cache:/cache
+    tmpfs: []
     depends_on:
       <<: *role-deps
       telemetry:
@@ -168,6 +173,7 @@ services:
       - ${SWARMRT_CONFIG_FILE:-./deploy/compose.toml}:/etc/swarmrt/run.toml:ro
       - ${SWARMRT_RESULTS:-./results/compose}:/results
       - numba-cache:/cache
+    tmpfs: []
 
 networks:
   body:

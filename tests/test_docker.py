@@ -178,6 +178,8 @@ class Scenario:
     rejoined_plan_step: int = -1
     faults: list[str] = field(default_factory=list)
     exit_codes: dict[str, int] = field(default_factory=dict)
+    volumes: set[str] = field(default_factory=set)
+    """Every volume mounted in the project's containers (named or anonymous)."""
     reports: list[tuple[int, int, int]] = field(default_factory=list)
     leftovers: dict[str, list[str]] = field(default_factory=dict)
     error: str | None = None
@@ -318,6 +320,7 @@ def _collect(sc: Scenario, compose: list[str], env: dict[str, str]) -> None:
             if name == "robot":
                 name = f"robot_{labels['com.docker.compose.container-number']}"
             sc.exit_codes[name] = d["State"]["ExitCode"]
+            sc.volumes.update(m["Name"] for m in d["Mounts"] if m["Type"] == "volume")
     logs = _run([*compose, "-p", sc.project, "logs", "--no-color", "--timestamps"],
                 check=False, env=env, timeout=120)
     with open(sc.log, "a") as f:
@@ -344,6 +347,9 @@ def scenario(image: dict, tmp_path_factory: pytest.TempPathFactory) -> Scenario:
              check=False, env=env, timeout=300)
         sc.leftovers = {kind: _ids(kind, sc.project)
                         for kind in ("container", "network", "volume")}
+        sc.leftovers["volume"] += sorted(
+            v for v in sc.volumes - set(sc.leftovers["volume"])
+            if _run(["docker", "volume", "inspect", v], check=False).returncode == 0)
     print(f"compose run {sc.project}: episode {sc.episode_seconds:.1f} s after the start; "
           f"log {sc.log}")
     return sc
@@ -473,5 +479,7 @@ def test_every_fault_and_heal_is_an_event_in_csv_and_rrd(scenario: Scenario) -> 
 
 
 def test_down_leaves_no_container_network_or_volume(scenario: Scenario) -> None:
+    # The only volume is the named numba cache (no anonymous /results volume per role).
+    assert scenario.volumes == {f"{scenario.project}_numba-cache"}, scenario.volumes
     assert scenario.leftovers == {"container": [], "network": [], "volume": []}, \
         scenario.leftovers
