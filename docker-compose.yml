@@ -37,7 +37,7 @@ x-role: &role
       condition: service_healthy
     router-radio:
       condition: service_healthy
-  environment: &role-env
+  environment:
     SWARMRT_CONFIG: /etc/swarmrt/run.toml
     SWARMRT_RUN_ID: ${SWARMRT_RUN_ID:-swarm}
     SWARMRT_BODY: tcp/router-body:7447
