@@ -37,14 +37,16 @@ x-role: &role
       condition: service_healthy
     router-radio:
       condition: service_healthy
-  environment:
+  environment: &role-env
     SWARMRT_CONFIG: /etc/swarmrt/run.toml
     SWARMRT_RUN_ID: ${SWARMRT_RUN_ID:-swarm}
     SWARMRT_BODY: tcp/router-body:7447
     SWARMRT_RADIO: tcp/router-radio:7447
     SWARMRT_LOG: ${SWARMRT_LOG:-INFO}
     SWARMRT_ZENOH_CONFIG: *zenoh
-    # numba kernels compiled once by `prepare`, loaded from the shared cache by every role.
+    # numba kernels compiled once by `prepare`, loaded from the shared cache by the roles that
+    # run them for many robots (sim, swarm agents); robots, the system agent, the telemetry
+    # and the routers run them as plain Python (SWARMRT_JIT=0: no numba, ~40 MB each).
     NUMBA_CACHE_DIR: /cache/numba
   volumes:
     - ${SWARMRT_CONFIG_FILE:-./deploy/compose.toml}:/etc/swarmrt/run.toml:ro
@@ -64,6 +66,7 @@ x-router: &router
     SWARMRT_RUN_ID: ${SWARMRT_RUN_ID:-swarm}
     SWARMRT_LOG: ${SWARMRT_LOG:-INFO}
     SWARMRT_ZENOH_CONFIG: *zenoh
+    SWARMRT_JIT: "0"
   # Routes until the sim's liveliness token has come and gone (the episode is over), so
   # `docker-compose up` returns by itself.
   command: ["router", "--listen", "tcp/0.0.0.0:7447", "--exit-with-sim"]
@@ -129,6 +132,9 @@ services:
   system-agent:
     <<: *role
     command: ["system-agent"]
+    environment:
+      <<: *role-env
+      SWARMRT_JIT: "0"
     networks: [radio]
 
   # The swarm-agent pool: one service per index (the system agent assigns swarms by index and
@@ -154,6 +160,9 @@ services:
     <<: *role
     command: ["robot"]
     networks: [body, radio]
+    environment:
+      <<: *role-env
+      SWARMRT_JIT: "0"
     scale: ${SWARMRT_ROBOTS:-8}
 
   telemetry:
@@ -165,6 +174,9 @@ services:
         condition: service_healthy
     # save: /results/run.rrd. connect: stream to a viewer on the host, e.g.
     #   SWARMRT_RERUN=connect SWARMRT_RERUN_URL=rerun+http://host.docker.internal:9876/proxy
+    environment:
+      <<: *role-env
+      SWARMRT_JIT: "0"
     command: ["telemetry", "--out", "/results", "--rerun", "${SWARMRT_RERUN:-save}",
               "--url", "${SWARMRT_RERUN_URL:-rerun+http://host.docker.internal:9876/proxy}"]
     networks: [body]
