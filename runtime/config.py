@@ -75,6 +75,8 @@ class RuntimeSection:
     """Seconds to wait for every process to be ready."""
     restart_crashed: bool = False
     """Restart a role process that died."""
+    checkpoint_every: int = 100
+    """The sim writes partial outputs every this many steps (a killed run leaves them)."""
 
 
 @dataclass(frozen=True)
@@ -122,6 +124,7 @@ _BOUNDS: dict[tuple[str, str], tuple[float | None, float | None]] = {
     ("system", "th_b"): (2, 10_000), ("system", "th_i"): (0, 10_000),
     ("system", "decision_period"): (1, 100_000), ("telemetry", "decimation"): (1, 100_000),
     ("runtime", "step_timeout"): (0.01, 3600.0), ("runtime", "ready_timeout"): (0.1, 3600.0),
+    ("runtime", "checkpoint_every"): (1, 10_000_000),
 }
 _CHOICES = {("run", "method"): METHODS, ("run", "mode"): MODES,
             ("telemetry", "rerun"): ("save", "spawn", "connect", "web", "off")}
@@ -208,20 +211,24 @@ def _impairment(rules: Any) -> tuple[dict, ...]:
     return tuple(dict(r) for r in rules)
 
 
+def read_toml(path: str | Path, what: str, error: type[ValueError] = ConfigError
+              ) -> dict[str, Any]:
+    """A TOML file as data; ``error`` (naming ``what`` and the file) if it cannot be read."""
+    p = Path(path)
+    try:
+        return tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise error(f"{what} {p} does not exist") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise error(f"{what} {p} cannot be read: {err}") from None
+    except tomllib.TOMLDecodeError as err:
+        raise error(f"{what} {p} is not valid TOML: {err}") from None
+
+
 def load(path: str | Path | None = None, overrides: dict[str, dict[str, Any]] | None = None
          ) -> RunConfig:
     """Load a TOML config file (or the defaults) and apply command-line overrides."""
-    data: dict[str, Any] = {}
-    if path is not None:
-        p = Path(path)
-        try:
-            data = tomllib.loads(p.read_text())
-        except FileNotFoundError:
-            raise ConfigError(f"config file {p} does not exist") from None
-        except (OSError, UnicodeDecodeError) as err:
-            raise ConfigError(f"config file {p} cannot be read: {err}") from None
-        except tomllib.TOMLDecodeError as err:
-            raise ConfigError(f"config file {p} is not valid TOML: {err}") from None
+    data: dict[str, Any] = {} if path is None else read_toml(path, "config file")
     for section, values in (overrides or {}).items():
         data.setdefault(section, {}).update(values)
     try:

@@ -48,7 +48,6 @@ import re
 import signal
 import sys
 import time
-import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -56,7 +55,7 @@ from typing import Any
 
 import numpy as np
 
-from runtime.config import METHODS, ConfigError, RunConfig, from_dict
+from runtime.config import METHODS, ConfigError, RunConfig, from_dict, read_toml
 from runtime.outputs import write_atomic
 from runtime.record import EpisodeRecord
 from runtime.stats import mann_whitney_u, quartiles
@@ -221,14 +220,7 @@ def load_experiment(path: str | Path, episodes: int | None = None, steps: int | 
                     out: Path | None = None) -> Experiment:
     """Read and validate an experiment TOML file (errors name the file and the key)."""
     p = Path(path)
-    try:
-        data = tomllib.loads(p.read_text())
-    except FileNotFoundError:
-        raise ExperimentError(f"experiment config {p} does not exist") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise ExperimentError(f"experiment config {p} cannot be read: {err}") from None
-    except tomllib.TOMLDecodeError as err:
-        raise ExperimentError(f"experiment config {p} is not valid TOML: {err}") from None
+    data = read_toml(p, "experiment config", ExperimentError)
     try:
         return experiment_from_dict(data, p, episodes=episodes, steps=steps, out=out)
     except ConfigError as err:
