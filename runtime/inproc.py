@@ -104,8 +104,9 @@ class InprocRunner:
             self.views[receiver] = View(receiver, self.model)
         return self.views[receiver]
 
-    def _see(self, receiver: str, key: str) -> Message | None:
-        account(self.links, self.model, self.log.published, key, receiver, self.t)
+    def _see(self, receiver: str, key: str, count: bool = True) -> Message | None:
+        if count:
+            account(self.links, self.model, self.log.published, key, receiver, self.t)
         return self._view(receiver).refresh(key, self.t, self.log.published, self.log.fetch)
 
     def step(self) -> None:
@@ -148,11 +149,12 @@ class InprocRunner:
         candidates = set(self.agents) | {e["swarm"] for e in self.plan["swarms"]}
         for sid in sorted(candidates):
             me = f"swarm-agent/{sid}"
-            plan = self._see(me, self.keys.plan()) or self.initial
+            plan = self._see(me, self.keys.plan(), count=False) or self.initial
             entry = next((e for e in plan["swarms"] if e["swarm"] == sid), None)
             if entry is None:
                 self.agents.pop(sid, None)
                 continue
+            account(self.links, self.model, self.log.published, self.keys.plan(), me, t)
             agent = self.agents.setdefault(sid, SwarmAgentRole(sid, self.cfg))
             cmd, stats = agent.step(t, entry, self._reports(me))
             out.append((self.keys.swarm_cmd(sid), cmd))

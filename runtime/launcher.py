@@ -30,6 +30,14 @@ from runtime.config import RunConfig, load
 from runtime.outputs import write_atomic
 
 STOP_GRACE = 5.0
+"""Seconds a child has between SIGTERM and SIGKILL."""
+ROLE_GRACE = 3.0
+"""Seconds the roles have to exit by themselves once the sim is gone (they see its final
+clock or its token vanish, and say so in their logs) before they are stopped."""
+
+
+class RunFailed(RuntimeError):
+    """The run ended without a complete result (the sim died or wrote nothing)."""
 JIT_ROLES = ("sim", "swarm-agent")
 """Roles whose kernels run for many robots per step and are worth compiling; the others
 (one robot each, the system agent, router, telemetry) run without numba (see sim.jit)."""
@@ -116,6 +124,7 @@ class Launcher:
         self.logs.mkdir(exist_ok=True)
         write_atomic(self.config_path, json.dumps(self.cfg.to_dict(), indent=2) + "\n")
         (self.out_dir / "result.json").unlink(missing_ok=True)
+        launched_at = time.time()
         warm_up(self.cfg)
         self._plan_children()
         started = time.perf_counter()
@@ -130,16 +139,19 @@ class Launcher:
                 "roles": sorted(self.children)}, indent=2) + "\n")
             code = self._watch()
         finally:
-            self._stop_all()
+            self._stop_all()  # also on Ctrl-C: the sim then leaves a partial result
         result_path = self.out_dir / "result.json"
+        sim_log = self.children["sim"].log_path
         if not result_path.exists():
-            raise RuntimeError(f"the sim wrote no result (exit code {code}); see "
-                               f"{self.children['sim'].log_path}")
+            raise RunFailed(f"the sim exited with code {code} and wrote no result; see "
+                            f"{sim_log}")
         result = json.loads(result_path.read_text())
         if code != 0:
-            raise RuntimeError(f"the sim exited with code {code}; partial results in "
-                               f"{self.out_dir}; see {self.children['sim'].log_path}")
+            raise RunFailed(f"the sim exited with code {code}; partial results "
+                            f"({result['steps']} steps) in {self.out_dir}; see {sim_log}")
         result["launcher_seconds"] = round(time.perf_counter() - started, 2)
+        if "started_at" in result:
+            result["startup_seconds"] = round(result["started_at"] - launched_at, 2)
         return result
 
     def _watch(self) -> int:
@@ -178,23 +190,43 @@ class Launcher:
             child.reported = True
 
     def _stop_all(self) -> None:
-        """Let the telemetry finish its file, then stop everyone (TERM, then KILL)."""
-        tele = self.children.get("telemetry")
-        if tele is not None and tele.proc is not None:
-            _wait(tele.proc, 15.0)
+        """Stop everyone: a sim still running first (SIGTERM: it writes its partial result
+        and the final clock), then give the roles a moment to exit by themselves (and the
+        telemetry to finish its file), then TERM, then KILL. A second Ctrl-C kills at once."""
         order = [c for c in self.children.values() if c.role != "router"]
         if "router" in self.children:
             order.append(self.children["router"])
-        for child in order:
-            if child.proc is not None and child.proc.poll() is None:
-                _signal(child.proc, signal.SIGTERM)
-        deadline = time.monotonic() + STOP_GRACE
-        for child in order:
-            if child.proc is not None:
+        running = [c for c in order if c.proc is not None and c.proc.poll() is None]
+        try:
+            sim = self.children.get("sim")
+            if sim is not None and sim in running:
+                _signal(sim.proc, signal.SIGTERM)
+                _wait(sim.proc, STOP_GRACE)
+            roles = [c for c in running if c.role not in ("router", "telemetry")]
+            deadline = time.monotonic() + ROLE_GRACE
+            for child in roles:
                 _wait(child.proc, max(0.0, deadline - time.monotonic()))
+            tele = self.children.get("telemetry")
+            if tele is not None and tele in running:
+                _wait(tele.proc, 15.0)
+            for child in running:
                 if child.proc.poll() is None:
-                    _signal(child.proc, signal.SIGKILL)
-                    child.proc.wait()
+                    _signal(child.proc, signal.SIGTERM)
+            deadline = time.monotonic() + STOP_GRACE
+            for child in running:
+                _wait(child.proc, max(0.0, deadline - time.monotonic()))
+        except KeyboardInterrupt:
+            pass
+        for child in running:
+            if child.proc.poll() is None:
+                _signal(child.proc, signal.SIGKILL)
+                child.proc.wait()
+        for child in order:
+            if child.role not in ("sim", "router") and child.proc is not None \
+                    and not child.reported and child.proc.returncode not in (0, None, -15):
+                child.reported = True
+                print(f"swarmrt: {child.role} exited with code {child.proc.returncode}; see "
+                      f"{child.log_path}", file=sys.stderr)
 
 
 def _signal(proc: subprocess.Popen, sig: int) -> None:
@@ -231,8 +263,12 @@ def cmd_up(args: argparse.Namespace) -> int:
     overrides = _run_overrides(args)
     overrides.setdefault("run", {})["mode"] = "distributed"
     cfg = load(args.config, overrides)
-    result = run_distributed(cfg, args.out, rerun=args.rerun or cfg.telemetry.rerun,
-                             url=args.url)
+    try:
+        result = run_distributed(cfg, args.out, rerun=args.rerun or cfg.telemetry.rerun,
+                                 url=args.url)
+    except RunFailed as err:
+        print(f"swarmrt up: error: {err}", file=sys.stderr)
+        return 1
     if args.json:
         print(json.dumps(result, indent=2))
     else:

@@ -26,7 +26,7 @@ from runtime.codec import Rejected, Rejections
 from runtime.config import RunConfig, from_dict
 from runtime.impairment import ImpairmentModel, LinkStats
 from runtime.inbox import Published, View, account, horizon
-from runtime.keys import Keys, link_class
+from runtime.keys import BadKey, Keys, link_class
 
 log = logging.getLogger("swarmrt")
 
@@ -62,6 +62,8 @@ class Mailbox:
         self.store: dict[str, dict[int, Message]] = defaultdict(dict)
         self.step = 0
         self.depth = 2
+        self.last_clock: int | None = None
+        self.clock_key = ""
 
     def handler(self, msg_type: str, check: Check | None = None) -> Callable[[str, bytes], None]:
         """A bus handler that decodes ``msg_type``, runs ``check`` and stores the message."""
@@ -72,18 +74,62 @@ class Mailbox:
             problem = check(key, msg) if check is not None else None
             if problem is None:
                 problem = self._stamp_problem(key, msg)
-            if problem is not None:
+            if problem and problem.startswith("future") and self.last_clock is None \
+                    and msg_type != "clock":
+                problem = None  # before the first clock: judged when it comes (see below)
+            if problem is None and msg_type == "clock":
+                early: list[str] = []
+                with self.cond:
+                    problem = self._clock_problem(msg)
+                    if problem is None:
+                        if self.last_clock is None:  # started mid-run: judge stamps from here
+                            self.step = max(self.step, msg["step"])
+                            early = self._drop_future()
+                        self.last_clock = msg["step"]
+                        self.store[key][msg["step"]] = msg
+                        self.cond.notify_all()
+                for early_key in early:
+                    self.rejections.record(self.role, Rejected(
+                        "future", f"stamp ahead of the first clock {msg['step']}"), early_key)
+                if problem == "":  # the same clock again (e.g. over a second router)
+                    return
+            elif problem is None:
+                with self.cond:
+                    self.store[key][msg["step"]] = msg
+                    self.cond.notify_all()
+            if problem:
                 kind, _, detail = problem.partition(":")
                 self.rejections.record(self.role, Rejected(kind, detail.strip()), key)
-                return
-            with self.cond:
-                self.store[key][msg["step"]] = msg
-                self.cond.notify_all()
         return handle
 
+    def _drop_future(self) -> list[str]:
+        """At the first clock: drop what arrived before it stamped too far ahead of it."""
+        dropped = []
+        for key, by_stamp in self.store.items():
+            for s in [s for s in by_stamp if s > self.step + 2]:
+                del by_stamp[s]
+                dropped.append(key)
+        return dropped
+
+    def _clock_problem(self, msg: Message) -> str | None:
+        """The sim publishes clock(t) once per step, in order: after the first clock a
+        process hears, only the next one is accepted (so a forged far-future or replayed
+        clock cannot move a process's step; see docs/protocol.md for the limits)."""
+        stamp, last = msg["step"], self.last_clock
+        if last is None or stamp == last + 1:
+            return None
+        if stamp == last and self.store.get(self.clock_key, {}).get(stamp) == msg:
+            return ""
+        if stamp <= last:
+            return f"stale: clock stamped {stamp} after clock {last}"
+        return f"future: clock stamped {stamp}, expected {last + 1}"
+
     def _stamp_problem(self, key: str, msg: Message) -> str | None:
-        family = link_class(key)
-        if family not in ("radio", "body"):
+        try:
+            family = link_class(key)
+        except BadKey:
+            return f"sender: {key} is not a key of the schema"
+        if family not in ("radio", "body", "control") or msg["type"] == "clock":
             return None
         stamp = msg["step"]
         if stamp > self.step + 2:
@@ -147,6 +193,7 @@ class Node:
         self.buses = [self.bus]
         if self.radio_bus is not None and self.radio_bus is not self.bus:
             self.buses.append(self.radio_bus)
+        self.mail.clock_key = self.keys.clock()
         self.bus.subscribe(self.keys.clock(), self.mail.handler("clock"))
         self.bus.watch_alive(self.keys.alive("sim"), self._sim_alive)
         self.mail.depth = horizon(self.model)
@@ -191,19 +238,28 @@ class Node:
     # -- clock ----------------------------------------------------------------------------
 
     def first_step(self) -> int:
-        """The step to start at: 0 before the run starts, the current one when (re)started
-        mid-run (waits for the first clock the process hears)."""
-        key = self.keys.clock()
+        """The step to start at: 0 before the run starts; when (re)started mid-run, the step
+        after the first clock heard after this call. Call it once every subscription is
+        declared: messages of earlier steps may have gone by before they were in place."""
         timeout = self.cfg.runtime.ready_timeout
-        if not self.mail.wait(lambda: bool(self.mail.store.get(key)) or self.sim_gone, timeout):
-            raise SimGone(f"{self.name}: no clock from the simulator within {timeout:.0f} s")
-        if self.sim_gone and not self.mail.store.get(key):
-            raise SimGone(f"{self.name}: the simulator is gone")
         with self.mail.cond:
-            return max(self.mail.store[key])
+            seen = self.mail.last_clock
+
+        def heard() -> bool:
+            last = self.mail.last_clock
+            return self.sim_gone or (last is not None and (last == 0 or last != seen))
+
+        if not self.mail.wait(heard, timeout):
+            raise SimGone(f"{self.name}: no clock from the simulator within {timeout:.0f} s")
+        with self.mail.cond:
+            first = self.mail.last_clock
+        if first is None:
+            raise SimGone(f"{self.name}: the simulator is gone")
+        return 0 if first == 0 else first + 1
 
     def clock(self, t: int) -> Message:
-        """Wait for clock(t); learn what was published in t-1 and the live faults."""
+        """Wait for clock(t) (or take the newest clock if the process fell behind: its
+        ``step`` says which); learn what was published the step before and the faults."""
         key = self.keys.clock()
         timeout = self.cfg.runtime.step_timeout * 6 + 10.0
         self.mail.wait(lambda: self.mail.has(key, t) or self.sim_gone, timeout)
@@ -211,6 +267,12 @@ class Node:
             why = "its liveliness token vanished" if self.sim_gone else \
                 f"no clock for step {t} within {timeout:.0f} s"
             raise SimGone(f"{self.name}: the simulator is gone ({why})")
+        with self.mail.cond:
+            newest = self.mail.last_clock
+        if newest is not None and newest > t:  # left behind (the sim stopped waiting)
+            log.warning("%s: at step %d while the sim is at %d; catching up", self.name, t,
+                        newest)
+            t = newest
         clock = self.mail.get(key, t)
         self.t = t
         self.mail.step = t
@@ -251,15 +313,22 @@ class Node:
             self.views[receiver] = View(receiver, self.model)
         return self.views[receiver]
 
-    def see(self, receiver: str, key: str) -> Message | None:
-        """The newest copy of ``key`` visible to ``receiver`` now, waiting for it if needed."""
+    def see(self, receiver: str, key: str, count: bool = True) -> Message | None:
+        """The newest copy of ``key`` visible to ``receiver`` now, waiting for it if needed.
+
+        ``count``: account the copy as delivered or dropped (see :meth:`count`).
+        """
         view = self.view(receiver)
         t = self.t
-        account(self.links, self.model, self.published, key, receiver, t)
+        if count:
+            self.count(receiver, key)
         pending = view.pending(key, t, self.published, self.mail.has)
         if pending is not None:
             timeout = 0.0 if key in self.suspect else self.cfg.runtime.step_timeout
-            if self.mail.wait(lambda: self.mail.has(key, pending), timeout):
+            if self.mail.wait(lambda: self.mail.has(key, pending) or self.sim_gone, timeout):
+                if self.sim_gone and not self.mail.has(key, pending):
+                    raise SimGone(f"{self.name}: the simulator is gone (its liveliness "
+                                  "token vanished)")
                 self.suspect.discard(key)
             else:
                 self.links.add_key(key, "lost")
@@ -268,6 +337,10 @@ class Node:
                                 self.name, key, pending, timeout)
                 self.suspect.add(key)
         return view.refresh(key, t, self.published, self.mail.get)
+
+    def count(self, receiver: str, key: str) -> None:
+        """Account the copy of ``key`` stamped t-1 for ``receiver``: delivered or dropped."""
+        account(self.links, self.model, self.published, key, receiver, self.t)
 
     # -- exit -----------------------------------------------------------------------------
 

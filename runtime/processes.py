@@ -19,7 +19,7 @@ from pathlib import Path
 
 from agents.roles import RobotRole, SwarmAgentRole, SystemAgentRole, belief, initial_plan
 from runtime import codec
-from runtime.node import Message, Node, SimGone, load_run_config
+from runtime.node import Check, Message, Node, SimGone, load_run_config
 
 log = logging.getLogger("swarmrt")
 
@@ -41,6 +41,66 @@ def _swarm_check(key: str, msg: Message) -> str | None:
     return None
 
 
+def content_check(msg_type: str, cfg) -> Check:
+    """The check of a message's ids and lengths against the run (beyond its schema): ids
+    of robots the run has, its swarm's own id on a swarm key, lists that belong together
+    of equal length. A message failing it would index past the receiver's arrays."""
+    n = cfg.run.robots
+    pool = cfg.system.swarm_agents + 1
+    sectors = cfg.swarm.mobility_sectors
+    ids = _robot_id_check(n)
+
+    def robots(what: str, values, allow_none: bool = False) -> str | None:
+        lo = -1 if allow_none else 0
+        bad = [v for v in values if not lo <= v < n]
+        return f"sender: unknown robot id {bad[0]} in {what} (the run has {n})" if bad else None
+
+    def check(key: str, msg: Message) -> str | None:
+        problem = ids(key, msg)
+        if problem is None and msg_type in ("swarm_cmd", "swarm_stats"):
+            problem = _swarm_check(key, msg)
+        if problem is not None:
+            return problem
+        if msg_type == "obs":
+            return robots("the UWB fix", [msg["uwb"]["target"]] if msg["uwb"] else [])
+        if msg_type == "cmd":
+            return robots("uwb_target", [msg["uwb_target"]], allow_none=True)
+        if msg_type == "report":
+            contact = [msg["contact"][0]] if msg["contact"] else []
+            return robots("leader", [msg["leader"]], True) or robots("contact", contact)
+        if msg_type == "swarm_cmd":
+            problem = robots("leader", [msg["leader"]], True) or \
+                robots("members", msg["members"]) or robots("located", msg["located"])
+            if problem is None and len(msg["positions"]) != 2 * len(msg["located"]):
+                problem = (f"schema: {len(msg['positions'])} coordinates for "
+                           f"{len(msg['located'])} located members")
+            return problem
+        if msg_type == "swarm_stats":
+            m = len(msg["members"])
+            problem = robots("leader", [msg["leader"]], True) or robots("members", msg["members"])
+            if problem is None and not len(msg["sectors"]) == len(msg["scores"]) == m:
+                problem = f"schema: sectors and scores must have one entry per member ({m})"
+            if problem is None and len(msg["sector_scores"]) != sectors:
+                problem = f"schema: sector_scores must have {sectors} entries"
+            if problem is None and any(not -1 <= x < sectors for x in msg["sectors"]):
+                problem = f"range: a sector outside [-1, {sectors})"
+            return problem
+        if msg_type == "plan":
+            sids = [e["swarm"] for e in msg["swarms"]]
+            if len(set(sids)) != len(sids):
+                return "schema: a swarm listed twice in the plan"
+            for e in msg["swarms"]:
+                problem = robots("a plan's leader", [e["leader"]], True) or \
+                    robots("a plan's members", e["members"])
+                if problem is None and not 0 <= e["agent"] < pool:
+                    problem = f"sender: unknown pool agent {e['agent']} (the pool has {pool})"
+                if problem is not None:
+                    return problem
+        return None
+
+    return check
+
+
 # -- robot ------------------------------------------------------------------------------------
 
 
@@ -53,8 +113,17 @@ def join(node_endpoint: str, run_id: str, cfg, want: int | None) -> int:
     nonce = uuid.uuid4().hex[:16]
     bus = ZenohBus(node_endpoint)
     granted: list[int] = []
-    bus.subscribe(keys.join_ack(nonce),
-                  lambda k, p: granted.append(codec.decode(p, "join_ack")["robot"]))
+
+    def on_ack(key: str, payload: bytes) -> None:
+        try:
+            msg = codec.decode(payload, "join_ack")
+        except codec.Rejected as err:
+            log.warning("join: ignoring an answer on %s: %s", key, err)
+            return
+        if msg["nonce"] == nonce and msg["robot"] < cfg.run.robots:
+            granted.append(msg["robot"])
+
+    bus.subscribe(keys.join_ack(nonce), on_ack)
     deadline = time.monotonic() + cfg.runtime.ready_timeout
     try:
         while not granted:
@@ -76,18 +145,23 @@ def run_robot(body: str, radio: str, run_id: str, config: Path, want: int | None
     name = f"robot/{rid}"
     node = Node(name, run_id, cfg, body=body, radio=radio)
     k = node.keys
-    check = _robot_id_check(cfg.run.robots)
-    node.subscribe(k.obs(rid), "obs", check)
-    node.subscribe(k.plan(), "plan")
-    node.subscribe(k.all_swarm_cmds(), "swarm_cmd", _swarm_check)
+    node.subscribe(k.obs(rid), "obs", content_check("obs", cfg))
+    node.subscribe(k.plan(), "plan", content_check("plan", cfg))
+    node.subscribe(k.all_swarm_cmds(), "swarm_cmd", content_check("swarm_cmd", cfg))
     token = node.body_bus.declare_alive(k.alive(name))
     role = RobotRole(rid, cfg)
     initial = initial_plan(cfg)
     log.info("%s joined run %s", name, run_id)
 
+    started = False
+
     def step(t: int, clock: Message) -> bool:
+        nonlocal started
         if rid not in clock["alive"]:
-            return False
+            # restarted mid-run: the sim lists a rejoined robot from the step after its
+            # token appears; until then, wait. Listed once and then not: it was failed.
+            return not started
+        started = True
         obs = _wait_body(node, k.obs(rid), t)
         if obs is None:
             return True
@@ -110,6 +184,7 @@ def _lockstep(node: Node, token, step: Callable[[int, Message], bool]) -> int:
         t = node.first_step()
         while True:
             clock = node.clock(t)
+            t = clock["step"]
             if clock["final"] or not step(t, clock):
                 break
             t += 1
@@ -138,8 +213,8 @@ def run_swarm_agent(radio: str, run_id: str, config: Path, index: int) -> int:
     name = f"swarm-agent/{index}"
     node = Node(name, run_id, cfg, radio=radio)
     k = node.keys
-    node.subscribe(k.plan(), "plan")
-    node.subscribe(k.all_reports(), "report", _robot_id_check(cfg.run.robots))
+    node.subscribe(k.plan(), "plan", content_check("plan", cfg))
+    node.subscribe(k.all_reports(), "report", content_check("report", cfg))
     token = node.bus.declare_alive(k.alive(name))
     initial = initial_plan(cfg)
     hosted: dict[int, SwarmAgentRole] = {}
@@ -166,11 +241,12 @@ def _serve(node: Node, t: int, index: int, initial: Message,
     served = []
     for sid in _candidate_swarms(node, hosted, initial):
         me = f"swarm-agent/{sid}"
-        plan = node.see(me, k.plan()) or initial
+        plan = node.see(me, k.plan(), count=False) or initial
         entry = next((e for e in plan["swarms"] if e["swarm"] == sid), None)
         if entry is None or entry.get("agent", 0) != index:
             hosted.pop(sid, None)
             continue
+        node.count(me, k.plan())  # counted by the agent that serves the swarm, as in-process
         if sid not in hosted:
             log.info("%s serves swarm %d from step %d", node.name, sid, t)
         agent = hosted.setdefault(sid, SwarmAgentRole(sid, node.cfg))
@@ -195,15 +271,15 @@ def run_system_agent(radio: str, run_id: str, config: Path) -> int:
     name = "system"
     node = Node(name, run_id, cfg, radio=radio)
     k = node.keys
-    node.subscribe(k.all_reports(), "report", _robot_id_check(cfg.run.robots))
-    node.subscribe(k.all_swarm_stats(), "swarm_stats", _swarm_check)
+    node.subscribe(k.all_reports(), "report", content_check("report", cfg))
+    node.subscribe(k.all_swarm_stats(), "swarm_stats", content_check("swarm_stats", cfg))
     live: set[int] = set()
 
     def on_agent(key: str, alive: bool) -> None:
         role = key.split("/alive/", 1)[-1]
-        if role.startswith("swarm-agent/"):
-            index = int(role.rsplit("/", 1)[-1])
-            (live.add if alive else live.discard)(index)
+        index = role.removeprefix("swarm-agent/")
+        if role.startswith("swarm-agent/") and index.isdigit():
+            (live.add if alive else live.discard)(int(index))
 
     node.bus.watch_alive(k.all_alive(), on_agent)
     token = node.bus.declare_alive(k.alive("system-agent"))

@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import signal
 import threading
 import time
 from pathlib import Path
@@ -26,6 +27,7 @@ from agents.roles import initial_plan, plan_beliefs
 from runtime import codec
 from runtime.impairment import LinkStats
 from runtime.inproc import obs_message
+from runtime.keys import BadKey
 from runtime.node import Message, Node
 from runtime.outputs import write_run
 from runtime.record import EpisodeRecord
@@ -34,7 +36,8 @@ from sim.world import IDLE, World
 
 log = logging.getLogger("swarmrt")
 
-CHECKPOINT_EVERY = 100
+MAX_FAULTS = 64
+"""Live faults a run accepts: each is re-sent in every clock (the clock carries at most 64)."""
 FAULT_LEAD = 2
 """A live fault takes effect this many steps after the step the sim relays it in."""
 
@@ -65,6 +68,11 @@ class Simulator:
         self.pending_faults: list[Message] = []
         self.role_stats: dict[str, Message] = {}
         self.failed: set[int] = set()
+        self.rejoining: set[int] = set()
+        self.stopping = False
+        self.clock_step = -1
+        self.roles = ({f"robot/{i}" for i in range(self.n)} | {"system"}
+                      | {f"swarm-agent/{k}" for k in range(pool)})
         self.plan = initial_plan(self.cfg)
         self.sim_events: list[dict[str, Any]] = []
         self.wait_lost = LinkStats()
@@ -74,9 +82,11 @@ class Simulator:
     def _subscribe(self) -> None:
         node, k = self.node, self.node.keys
         node.body_bus.subscribe(k.join(), self._on_join)
-        node.subscribe(k.all_cmds(), "cmd")
-        node.subscribe(k.plan(), "plan")
-        node.subscribe_all(k.all_done(), node.mail.handler("done"))
+        from runtime.processes import content_check
+
+        node.subscribe(k.all_cmds(), "cmd", content_check("cmd", self.cfg))
+        node.subscribe(k.plan(), "plan", content_check("plan", self.cfg))
+        node.subscribe_all(k.all_done(), node.mail.handler("done", self._done_check))
         node.subscribe_all(k.all_role_stats(), self._on_stats)
         node.subscribe_all(k.admin("fault"), self._on_fault)
         node.subscribe_all(k.admin("net"), self._on_net)
@@ -90,20 +100,28 @@ class Simulator:
         msg = self.node.rejections.decode("sim", key, payload, "join")
         if msg is None:
             return
+        try:
+            answer = self.node.keys.join_ack(msg["nonce"])
+        except BadKey as err:
+            self.node.rejections.record("sim", codec.Rejected("schema", str(err)), key)
+            return
         with self.lock:
             rid = self.joined.get(msg["nonce"])
             if rid is None:
                 rid = self._grant(msg["want"])
                 if rid is None:
-                    log.warning("join %s refused: all %d robot ids are taken", msg["nonce"],
-                                self.n)
+                    refused = f"join {msg['nonce']} refused: all {self.n} robot ids are taken"
+                    self.node.rejections.record("sim", codec.Rejected("sender", refused), key)
                     return
                 self.joined[msg["nonce"]] = rid
-        self.node.body_bus.publish(self.node.keys.join_ack(msg["nonce"]),
-                              codec.encode("join_ack", step=0, nonce=msg["nonce"], robot=rid))
+        self.node.body_bus.publish(answer, codec.encode("join_ack", step=0, nonce=msg["nonce"],
+                                                        robot=rid))
 
     def _grant(self, want: int) -> int | None:
-        taken = set(self.joined.values()) - self.failed
+        """An id for a joining robot process: the one it wants if free, else the lowest free
+        one; a failed robot's id is free (its body waits where it stopped). A failed robot
+        comes back at the first step boundary after the new process's token appears."""
+        taken = set(self.joined.values()) - (self.failed - self.rejoining)
         if 0 <= want < self.n and want not in taken:
             choice = want
         else:
@@ -112,9 +130,7 @@ class Simulator:
                 return None
             choice = free[0]
         if choice in self.failed:
-            self.failed.discard(choice)
-            self.world.alive[0, choice] = True
-            self._event("rejoin", -1, f"robot {choice} restarted and rejoined its body")
+            self.rejoining.add(choice)
         return choice
 
     def _on_alive(self, key: str, alive: bool, link: str) -> None:
@@ -124,9 +140,9 @@ class Simulator:
             if role == "telemetry" and link == "body":
                 self.telemetry_alive = alive
             elif role.startswith("robot/"):
-                if link != "body":
+                if link != "body" or not role[6:].isdigit():
                     return
-                rid = int(role.split("/")[1])
+                rid = int(role[6:])
                 if alive:
                     self.robot_alive.add(rid)
                 else:
@@ -137,10 +153,34 @@ class Simulator:
                 (self.agents_alive.add if alive else self.agents_alive.discard)(role)
             elif role == "system-agent":
                 self.system_alive = alive
+        k = self.node.keys
+        owned = {"system-agent": k.plan()}.get(role) or (
+            k.done(role) if role.startswith("swarm-agent/") else
+            k.cmd(int(role[6:])) if role.startswith("robot/") and link == "body" else None)
+        with self.node.mail.cond:  # a step may be waiting for the role that just went
+            if not alive and owned is not None:
+                # forget what it sent: a process restarted in its place is waited for once
+                # it has kept a step (see _collect)
+                self.node.mail.store.pop(owned, None)
+            self.node.mail.cond.notify_all()
+
+    def _done_check(self, key: str, msg: Message) -> str | None:
+        role = key.split("/ctl/done/", 1)[-1]
+        if role != msg["role"]:
+            return f"sender: role {msg['role']!r} in a message on {key}"
+        if role not in self.roles:
+            return f"sender: unknown role {role!r} (not a robot, pool agent or the system)"
+        return None
 
     def _on_stats(self, key: str, payload: bytes) -> None:
         msg = self.node.rejections.decode("sim", key, payload, "role_stats")
-        if msg is not None:
+        if msg is not None and msg["role"] != key.split("/ctl/stats/", 1)[-1]:
+            why = f"role {msg['role']!r} in a message on {key}"
+            self.node.rejections.record("sim", codec.Rejected("sender", why), key)
+        elif msg is not None and msg["role"] not in self.roles:
+            why = f"unknown role {msg['role']!r} (not a robot, pool agent or the system)"
+            self.node.rejections.record("sim", codec.Rejected("sender", why), key)
+        elif msg is not None:
             with self.lock:
                 self.role_stats[msg["role"]] = msg
 
@@ -179,7 +219,7 @@ class Simulator:
         """Wait until every robot, the system agent and the pool (and the telemetry bridge,
         if asked: it records from step 0 then) are up."""
         deadline = time.monotonic() + self.cfg.runtime.ready_timeout
-        while time.monotonic() < deadline:
+        while time.monotonic() < deadline and not self.stopping:
             with self.lock:
                 ready = (len(self.robot_alive) >= self.n and self.system_alive
                          and len(self.agents_alive) >= self.pool
@@ -187,6 +227,8 @@ class Simulator:
             if ready:
                 return
             time.sleep(0.05)
+        if self.stopping:
+            return
         with self.lock:
             raise TimeoutError(
                 f"not ready after {self.cfg.runtime.ready_timeout:.0f} s: "
@@ -200,24 +242,47 @@ class Simulator:
         """The whole episode; returns the result summary."""
         self.wait_ready()
         self.started = time.perf_counter()
+        self.started_at = time.time()
         self._snapshot()
         reported: list[int] = []
         swarms: list[int] = []
         planned = False
+        every = self.cfg.runtime.checkpoint_every
         for t in range(self.cfg.run.steps):
+            if self.stopping:
+                break
             self._mark_failed(t)
             alive = [i for i in range(self.n) if self.world.alive[0, i]]
             self._publish_step(t, alive, reported, swarms, planned)
             reported, swarms, planned = self._collect(t, alive)
+            if self.stopping:  # SIGTERM mid-step: step t is not applied
+                break
             self._apply(t, alive)
             self._snapshot()
-            if (t + 1) % CHECKPOINT_EVERY == 0:
+            if (t + 1) % every == 0:
                 self._write(partial=True)
-        self._finish(self.cfg.run.steps, reported, swarms, planned)
-        return self._write(partial=False)
+        self._finish(self.clock_step + 1, reported, swarms, planned)
+        return self._write(partial=self.stopping)
+
+    def stop(self) -> None:
+        """End the episode at the next step boundary (SIGTERM: the launcher's Ctrl-C, docker
+        stop); the outputs so far are written as a partial result."""
+        self.stopping = True
+
+        def wake() -> None:
+            with self.node.mail.cond:
+                self.node.mail.cond.notify_all()
+
+        threading.Thread(target=wake, daemon=True).start()
 
     def _mark_failed(self, t: int) -> None:
         with self.lock:
+            for rid in sorted(self.rejoining & self.robot_alive):
+                self.rejoining.discard(rid)
+                self.failed.discard(rid)
+                self.world.alive[0, rid] = True
+                self._event("rejoin", -1, f"robot {rid} restarted and rejoined its body at "
+                            f"step {t}")
             gone = [i for i in range(self.n)
                     if self.world.alive[0, i] and i not in self.robot_alive]
             for rid in gone:
@@ -242,13 +307,25 @@ class Simulator:
         self.node.publish_all(self.node.keys.clock(), "clock", {
             "step": t, "alive": alive, "reported": reported, "swarms": swarms,
             "planned": planned, "faults": list(self.faults), "final": False})
+        self.clock_step = t
 
     def _relay_fault(self, step: int, action: str, args: dict[str, Any]) -> None:
         """Check a live fault on the sim's own model and relay it in the clocks from now on."""
         duration = args.pop("duration", None)
         if duration is not None:
-            args["to_step"] = step + int(duration)
+            if isinstance(duration, bool) or not isinstance(duration, int) or \
+                    not 0 < duration <= codec.MAX_STEP:
+                self.node.rejections.record("sim", codec.Rejected(
+                    "schema", f"fault duration {duration!r}: expected steps, an integer > 0"),
+                    "admin/fault")
+                return
+            args["to_step"] = step + duration
         fault = {"step": step, "action": action, "args": args}
+        if len(self.faults) >= MAX_FAULTS:
+            self.node.rejections.record("sim", codec.Rejected(
+                "range", f"more than {MAX_FAULTS} live faults in one run; heal and restart"),
+                "admin/fault")
+            return
         try:
             self.node.model.apply_fault(fault)
         except ValueError as err:
@@ -261,19 +338,30 @@ class Simulator:
         """Wait for this step's commands, plan and done messages (or their timeout)."""
         k, mail = self.node.keys, self.node.mail
         mail.step = t
+        mail.forget_before(t - 1)
+
+        def due(key: str) -> bool:
+            """Whether to wait for ``key`` stamped t: its publisher kept step t-1 (a role
+            that was late, or joined mid-run, is waited for again once it keeps a step)."""
+            return t == 0 or mail.has(key, t - 1)
 
         def agents_done() -> list[str]:
             with self.lock:
                 live = sorted(self.agents_alive)
-            return [a for a in live if not mail.has(k.done(a), t)]
+            return [a for a in live if not mail.has(k.done(a), t) and due(k.done(a))]
 
         def complete() -> bool:
-            robots = all(mail.has(k.cmd(r), t) or r not in self.robot_alive for r in alive)
-            plan = mail.has(k.plan(), t) or not self.system_alive
+            if self.stopping:
+                return True
+            robots = all(mail.has(k.cmd(r), t) or r not in self.robot_alive or not due(k.cmd(r))
+                         for r in alive)
+            plan = mail.has(k.plan(), t) or not self.system_alive or not due(k.plan())
             return robots and plan and not agents_done()
 
         if not mail.wait(complete, self.cfg.runtime.step_timeout):
             self._count_timeouts(t, alive, agents_done())
+        if self.stopping:
+            return [], [], False
         reported = [r for r in alive if mail.has(k.cmd(r), t)]
         swarms = sorted({s for a in self._done_roles(t)
                          for s in mail.get(k.done(a), t)["swarms"]})
@@ -346,15 +434,17 @@ class Simulator:
         self.node.body_bus.publish(self.node.keys.telemetry("event"), event_message(event))
 
     def _finish(self, t: int, reported, swarms, planned) -> None:
-        """Tell every role the episode is over and collect their counters."""
+        """Tell every role the episode is over and collect the counters of those alive."""
+        with self.lock:
+            expected = ({f"robot/{i}" for i in self.robot_alive} | set(self.agents_alive)
+                        | ({"system"} if self.system_alive else set())) & self.roles
         self.node.publish_all(self.node.keys.clock(), "clock", {
             "step": t, "alive": [], "reported": reported, "swarms": swarms,
             "planned": planned, "faults": list(self.faults), "final": True})
         deadline = time.monotonic() + 3.0
-        expected = self.n + self.pool + 1
         while time.monotonic() < deadline:
             with self.lock:
-                if len(self.role_stats) >= expected:
+                if expected <= set(self.role_stats):
                     break
             time.sleep(0.05)
 
@@ -373,6 +463,7 @@ class Simulator:
             "links": links.as_dict(), "rejected": rejected, "partial": partial,
             "failed_robots": sorted(self.failed),
             "wall_seconds": round(time.perf_counter() - self.started, 3),
+            "started_at": round(self.started_at, 3),
             "steps_per_second": round(rec.steps / max(time.perf_counter() - self.started,
                                                       1e-9), 1),
         })
@@ -389,6 +480,7 @@ def run_sim(body: str, radio: str, run_id: str, config: Path, out_dir: Path,
     node = Node("sim", run_id, cfg, body=body, radio=radio)
     tokens = [bus.declare_alive(node.keys.alive("sim")) for bus in node.buses]
     sim = Simulator(node, out_dir, pool, wait_telemetry)
+    signal.signal(signal.SIGTERM, lambda *_: sim.stop())
     try:
         result = sim.run()
     finally:
@@ -396,6 +488,10 @@ def run_sim(body: str, radio: str, run_id: str, config: Path, out_dir: Path,
             token.close()
         for bus in node.buses:
             bus.close()
+    if sim.stopping:
+        log.error("stopped (SIGTERM) after %d of %d steps; partial results in %s",
+                  result["steps"], cfg.run.steps, out_dir)
+        return 143
     log.info("episode done: R = %.3f after %d steps", result["final_exploration_rate"],
              result["steps"])
     return 0

@@ -1,0 +1,335 @@
+"""The distributed runtime as separate processes (``swarmrt up``), against the in-process run.
+
+Same config and seed: the distributed run (router, sim, system agent, swarm-agent pool,
+robots, each its own OS process over Zenoh) produces the in-process run's coverage.csv and
+events.csv step for step, healthy and under an emulated radio impairment; result.json counts
+every message per link class the way lockstep says it must; a run leaves no process behind;
+Ctrl-C stops it at once with a partial result; two runs at once do not collide.
+
+The helpers here (:class:`Run`, :func:`small_config`, ...) are shared by test_failover.py and
+test_fuzz.py.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from runtime import codec
+from runtime.bus import ZenohBus
+from runtime.config import from_dict
+from runtime.keys import Keys
+
+ROOT = Path(__file__).resolve().parents[1]
+RUN_TIMEOUT = 150.0
+"""Seconds a small run may take end to end on a loaded 2-core machine (startup included)."""
+
+pytestmark = pytest.mark.slow
+
+
+# -- helpers (shared with test_failover.py and test_fuzz.py) ----------------------------------
+
+
+def small_config(steps: int = 120, robots: int = 4, **sections: dict[str, Any]) -> dict:
+    """A small distributed run: a cave map, Method B, a pool of 3 swarm agents."""
+    cfg: dict[str, Any] = {
+        "run": {"env": "cave:1", "robots": robots, "steps": steps, "method": "B", "seed": 3},
+        "system": {"swarm_agents": 2},
+        "runtime": {"ready_timeout": 120.0},
+    }
+    for name, values in sections.items():
+        if name == "impairment":
+            cfg["impairment"] = values
+        else:
+            cfg.setdefault(name, {}).update(values)
+    return cfg
+
+
+def to_toml(cfg: dict) -> str:
+    """The config as TOML (scalars, lists and [[impairment]] tables are all it needs)."""
+    lines: list[str] = []
+    for section, values in cfg.items():
+        tables = values if section == "impairment" else [values]
+        for table in tables:
+            lines.append(f"[[{section}]]" if section == "impairment" else f"[{section}]")
+            lines += [f"{key} = {json.dumps(value)}" for key, value in table.items()]
+    return "\n".join(lines) + "\n"
+
+
+def run_inproc(cfg: dict, out: Path) -> dict:
+    """The same config in one process (the reference); returns result.json."""
+    from runtime.episode import run_episode
+
+    conf = from_dict({**cfg, "run": {**cfg["run"], "mode": "inproc"}})
+    return run_episode(conf, out, rerun="off")
+
+
+def rows(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def processes() -> dict[int, str]:
+    """Every process's pid and command line."""
+    out = subprocess.run(["ps", "-ww", "-eo", "pid=,args="], capture_output=True, text=True,
+                         check=True).stdout
+    procs = {}
+    for line in out.splitlines():
+        pid, _, args = line.strip().partition(" ")
+        procs[int(pid)] = args
+    return procs
+
+
+class Run:
+    """One ``swarmrt up`` in a subprocess, watched over its own Zenoh session."""
+
+    def __init__(self, cfg: dict, out: Path, *args: str, env: dict | None = None) -> None:
+        self.cfg = cfg
+        self.out = out
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "run.json").unlink(missing_ok=True)
+        config = out.parent / f"{out.name}.toml"
+        config.write_text(to_toml(cfg))
+        self.stdout = out.parent / f"{out.name}.stdout"
+        self.stderr = out.parent / f"{out.name}.stderr"
+        with open(self.stdout, "wb") as so, open(self.stderr, "wb") as se:
+            self.proc = subprocess.Popen(
+                [sys.executable, "-m", "runtime.cli", "up", "--config", str(config),
+                 "--out", str(out), "--rerun", "off", *args],
+                cwd=ROOT, stdout=so, stderr=se, stdin=subprocess.DEVNULL,
+                env={**os.environ, **(env or {})})
+        self.started = time.monotonic()
+        self.bus: ZenohBus | None = None
+        self.step = -1
+        self.step_times: dict[int, float] = {}
+        self.lock = threading.Lock()
+        self.info: dict[str, Any] = {}
+
+    # -- while it runs
+
+    def connect(self, timeout: float = RUN_TIMEOUT) -> dict[str, Any]:
+        """Wait for run.json (every child started), then follow the sim's clock."""
+        deadline = time.monotonic() + timeout
+        path = self.out / "run.json"
+        while not path.exists():
+            if self.proc.poll() is not None:
+                pytest.fail(f"swarmrt up exited with {self.proc.returncode} before starting: "
+                            f"{self.stderr.read_text()}")
+            if time.monotonic() > deadline:
+                pytest.fail("run.json did not appear")
+            time.sleep(0.05)
+        self.info = json.loads(path.read_text())
+        self.keys = Keys(self.info["run_id"])
+        self.bus = ZenohBus(self.info["endpoint"])
+        self.bus.subscribe(self.keys.clock(), self._on_clock)
+        return self.info
+
+    def _on_clock(self, _key: str, payload: bytes) -> None:
+        try:
+            step = codec.decode(payload, "clock")["step"]
+        except codec.Rejected:
+            return
+        with self.lock:
+            self.step_times.setdefault(step, time.monotonic())
+            self.step = max(self.step, step)
+
+    def wait_step(self, step: int, timeout: float = RUN_TIMEOUT) -> int:
+        """Wait until the sim has opened ``step``; returns the step it is at."""
+        deadline = time.monotonic() + timeout
+        while self.step < step:
+            if self.proc.poll() is not None:
+                pytest.fail(f"the run ended (exit {self.proc.returncode}) before step {step}: "
+                            f"{self.stderr.read_text()[-2000:]}")
+            if time.monotonic() > deadline:
+                pytest.fail(f"step {step} not reached within {timeout} s (at {self.step})")
+            time.sleep(0.005)
+        return self.step
+
+    def pids(self) -> dict[int, str]:
+        """The run's processes now: their command lines name its run id or its endpoint."""
+        marks = (self.info["run_id"], self.info["endpoint"])
+        return {pid: args for pid, args in processes().items()
+                if any(m in args for m in marks) and pid != os.getpid()}
+
+    def pid_of(self, role: str) -> int:
+        """The pid of one role: robot-3, swarm-agent-0, system-agent, sim, router."""
+        kind, _, index = role.rpartition("-") if role[-1].isdigit() else (role, "", "")
+        flag = {"robot": "--id", "swarm-agent": "--index"}.get(kind)
+        for pid, args in self.pids().items():
+            argv = args.split()
+            if "runtime.cli" not in argv or kind not in argv:
+                continue
+            if flag is None or (flag in argv and argv[argv.index(flag) + 1] == index):
+                return pid
+        raise AssertionError(f"no process of {role} in {self.pids()}")
+
+    # -- after
+
+    def wait(self, timeout: float = RUN_TIMEOUT) -> int:
+        """Wait for ``swarmrt up`` to exit; returns its exit code."""
+        try:
+            code = self.proc.wait(timeout=max(1.0, timeout - (time.monotonic() - self.started)))
+        except subprocess.TimeoutExpired:
+            self.proc.send_signal(signal.SIGINT)
+            self.proc.wait(30)
+            pytest.fail(f"the run did not end within {timeout} s")
+        self.close()
+        return code
+
+    def close(self) -> None:
+        if self.bus is not None:
+            self.bus.close()
+            self.bus = None
+
+    def result(self) -> dict[str, Any]:
+        return json.loads((self.out / "result.json").read_text())
+
+    def log(self, role: str) -> str:
+        return (self.out / "logs" / f"{role}.log").read_text()
+
+    def logs(self) -> dict[str, str]:
+        return {p.stem: p.read_text() for p in sorted((self.out / "logs").glob("*.log"))}
+
+
+def assert_gone(pids: dict[int, str], timeout: float = 10.0) -> None:
+    """Every one of ``pids`` has exited (and was reaped)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        alive = {pid: args for pid, args in pids.items() if pid in processes()}
+        if not alive or time.monotonic() > deadline:
+            break
+        time.sleep(0.1)
+    assert not alive, f"processes left behind: {alive}"
+
+
+def no_tracebacks(logs: dict[str, str]) -> None:
+    bad = {role: text for role, text in logs.items() if "Traceback" in text}
+    assert not bad, f"tracebacks in {sorted(bad)}: {next(iter(bad.values()), '')[-3000:]}"
+
+
+# -- equivalence, accounting, shutdown --------------------------------------------------------
+
+IMPAIRED = [{"loss": 0.3}, {"delay": 3}]
+
+
+@pytest.fixture(scope="module")
+def pair(tmp_path_factory):
+    """A healthy and an impaired distributed run, started at the same time (so this is also
+    the two-runs-at-once test), and the in-process run of each config."""
+    base = tmp_path_factory.mktemp("distributed")
+    cfgs = {"healthy": small_config(), "impaired": small_config(impairment=IMPAIRED)}
+    runs = {name: Run(cfg, base / name) for name, cfg in cfgs.items()}
+    seen: dict[str, dict[int, str]] = {}
+    for name, run in runs.items():
+        run.connect()  # run.json is written once every child is started
+        seen[name] = run.pids()
+    codes = {name: run.wait() for name, run in runs.items()}
+    ref = {name: run_inproc(cfg, base / f"{name}-inproc") for name, cfg in cfgs.items()}
+    return runs, codes, seen, ref, base
+
+
+@pytest.mark.parametrize("name", ["healthy", "impaired"])
+def test_same_trajectory_as_inproc(pair, name):
+    runs, codes, _, ref, base = pair
+    run = runs[name]
+    assert codes[name] == 0, run.stderr.read_text()
+    result = run.result()
+    assert result["mode"] == "distributed" and not result["partial"]
+    assert result["steps"] == run.cfg["run"]["steps"] == ref[name]["steps"]
+    assert (run.out / "coverage.csv").read_text() == \
+        (base / f"{name}-inproc" / "coverage.csv").read_text()
+    assert (run.out / "events.csv").read_text() == \
+        (base / f"{name}-inproc" / "events.csv").read_text()
+    cells = [int(r["explored_cells"]) for r in rows(run.out / "coverage.csv")]
+    assert cells[-1] > cells[0], "nothing explored: the comparison would be vacuous"
+    assert result["final_exploration_rate"] == ref[name]["final_exploration_rate"]
+    assert result["collisions"] == ref[name]["collisions"]
+    assert result["failed_robots"] == []
+    no_tracebacks(run.logs())
+
+
+@pytest.mark.parametrize("name", ["healthy", "impaired"])
+def test_lockstep_accounting(pair, name):
+    """Each publisher publishes exactly one message per step per key it owns; the receivers
+    account each copy they needed as delivered or dropped (by the impairment), nothing is
+    lost in a run without faults, and the counts are the in-process run's where both count
+    the same thing."""
+    runs, _, _, ref, _ = pair
+    run = runs[name]
+    cfg, result = run.cfg, run.result()
+    n, steps, pool = cfg["run"]["robots"], cfg["run"]["steps"], cfg["system"]["swarm_agents"] + 1
+    links, inproc = result["links"], ref[name]["links"]
+    events = rows(run.out / "events.csv")
+    assert not [e for e in events if e["kind"] in ("branch", "merge")], \
+        "one swarm throughout is what the exact counts below assume"
+    for link in ("body", "radio", "control"):
+        assert set(links[link]) == {"sent", "delivered", "dropped", "lost"}
+        assert links[link]["lost"] == 0, f"{link} messages lost in a run without faults"
+    assert links["body"]["sent"] == 2 * n * steps  # obs and cmd, one per robot per step
+    assert links["control"]["sent"] == (steps + 1) + (pool + 1) * steps  # clocks, done
+    # reports, plans, one swarm's cmd and stats; the same messages in both modes
+    assert links["radio"]["sent"] == n * steps + steps + 2 * steps == inproc["radio"]["sent"]
+    # every copy a receiver needed, accounted by the receiver as in-process
+    assert links["radio"]["delivered"] == inproc["radio"]["delivered"] > 0
+    assert links["radio"]["dropped"] == inproc["radio"]["dropped"]
+    if name == "healthy":
+        assert links["radio"]["dropped"] == 0
+    else:
+        total = links["radio"]["delivered"] + links["radio"]["dropped"]
+        assert links["radio"]["dropped"] > 0
+        assert 0.2 < links["radio"]["dropped"] / total < 0.4  # 30% i.i.d. loss
+    assert all(not kinds for kinds in result["rejected"].values())
+
+
+def test_two_runs_at_once_and_nothing_left_behind(pair):
+    """No fixed ports: both runs of the fixture ran at the same time on their own routers,
+    each exited 0, and every process of either is gone."""
+    runs, codes, seen, _, _ = pair
+    assert codes == {"healthy": 0, "impaired": 0}
+    assert runs["healthy"].info["endpoint"] != runs["impaired"].info["endpoint"]
+    assert runs["healthy"].info["run_id"] != runs["impaired"].info["run_id"]
+    for name, run in runs.items():
+        n, pool = run.cfg["run"]["robots"], run.cfg["system"]["swarm_agents"] + 1
+        roles = sum("runtime.cli" in args for args in seen[name].values())
+        assert roles == n + pool + 3, seen[name]  # + router, sim, system agent
+        assert_gone(seen[name])
+        assert run.pids() == {}
+
+
+def test_ctrl_c_stops_everything_with_a_partial_result(tmp_path):
+    """SIGINT to the launcher (Ctrl-C): the sim stops at the step boundary and writes what
+    it has, every process exits within seconds, nothing is left behind."""
+    cfg = small_config(steps=100_000, runtime={"checkpoint_every": 100_000})
+    run = Run(cfg, tmp_path / "run")
+    run.connect()
+    run.wait_step(40)
+    pids = run.pids()
+    assert len(pids) == cfg["run"]["robots"] + 3 + 3
+    sent = time.monotonic()
+    run.proc.send_signal(signal.SIGINT)
+    code = run.wait(timeout=RUN_TIMEOUT)
+    took = time.monotonic() - sent
+    assert code == 130, run.stderr.read_text()
+    assert "interrupted" in run.stderr.read_text()
+    assert took < 10.0, f"Ctrl-C took {took:.1f} s"
+    assert_gone(pids, timeout=2.0)
+    result = run.result()
+    assert result["partial"] is True
+    assert 40 <= result["steps"] < 100_000
+    cov = rows(run.out / "coverage.csv")
+    assert len(cov) == result["steps"] + 1
+    assert "stopped (SIGTERM)" in run.log("sim")
+    # every role heard the final clock and exited by itself
+    logs = run.logs()
+    no_tracebacks(logs)
+    assert not [role for role, text in logs.items() if "simulator is gone" in text]

@@ -1,0 +1,172 @@
+"""The distributed runtime as a user runs it: `swarmrt up`, with faults, kills and garbage.
+
+Each test starts a whole local swarm of processes (router, sim, system agent, swarm-agent
+pool, robots) on free 127.0.0.1 ports, so they are slow-ish; they are kept small.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from runtime import codec
+from runtime.cli import main
+
+pytestmark = pytest.mark.slow
+
+SWARMRT = [sys.executable, "-m", "runtime.cli"]
+SMALL = ["--env", "A", "--method", "B", "--robots", "12", "--rerun", "off"]
+
+
+def _coverage(out: Path) -> list[str]:
+    return [",".join(row.split(",")[:2]) for row in (out / "coverage.csv").read_text().split()]
+
+
+def _events(out: Path, kinds: tuple[str, ...] = ("branch", "merge", "join", "lost")) -> list:
+    rows = (out / "events.csv").read_text().splitlines()[1:]
+    return [r for r in rows if r.split(",")[1] in kinds]
+
+
+def _config(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "run.toml"
+    path.write_text(text)
+    return path
+
+
+def _inproc(out: Path, steps: int, config: Path | None = None) -> None:
+    extra = ["--config", str(config)] if config else []
+    assert main(["run", "--mode", "inproc", *SMALL, "--steps", str(steps), "--out", str(out),
+                 *extra]) == 0
+
+
+def _up(out: Path, steps: int, config: Path | None = None) -> subprocess.Popen:
+    extra = ["--config", str(config)] if config else []
+    return subprocess.Popen([*SWARMRT, "up", *SMALL, "--steps", str(steps), "--out", str(out),
+                             *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _finish(proc: subprocess.Popen, timeout: float = 240) -> str:
+    _, err = proc.communicate(timeout=timeout)
+    assert proc.returncode == 0, err[-2000:]
+    return err
+
+
+def _wait_for_step(out: Path, step: int, timeout: float = 180) -> dict:
+    """Wait until the sim's checkpoint (every 100 steps) has reached ``step``."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            result = json.loads((out / "result.json").read_text())
+            if result["steps"] >= step:
+                return result
+        except (OSError, ValueError, KeyError):
+            pass
+        time.sleep(0.2)
+    raise AssertionError(f"the run in {out} did not reach step {step}")
+
+
+def _pids(run_id: str, role: str, last: str) -> list[int]:
+    """Processes of ``role`` in the run whose command line ends with ``last``."""
+    pattern = f"runtime.cli {role} .*{run_id}.* {last}$"
+    found = subprocess.run(["pgrep", "-f", pattern], capture_output=True, text=True).stdout
+    return [int(p) for p in found.split()]
+
+
+def test_distributed_equals_inproc_step_for_step(tmp_path: Path) -> None:
+    proc = _up(tmp_path / "dist", 220)
+    _inproc(tmp_path / "inproc", 220)
+    _finish(proc)
+    assert _coverage(tmp_path / "dist") == _coverage(tmp_path / "inproc")
+    assert _events(tmp_path / "dist") == _events(tmp_path / "inproc")
+    result = json.loads((tmp_path / "dist" / "result.json").read_text())
+    assert result["mode"] == "distributed" and result["steps"] == 220
+    assert result["links"]["radio"]["lost"] == 0 and result["links"]["radio"]["sent"] > 0
+    assert not result["partial"] and result["failed_robots"] == []
+
+
+def test_distributed_equals_inproc_under_loss_and_delay(tmp_path: Path) -> None:
+    config = _config(tmp_path, "[[impairment]]\nloss = 0.3\n\n[[impairment]]\ndelay = 3\n")
+    proc = _up(tmp_path / "dist", 160, config)
+    _inproc(tmp_path / "inproc", 160, config)
+    _finish(proc)
+    assert _coverage(tmp_path / "dist") == _coverage(tmp_path / "inproc")
+    dist = json.loads((tmp_path / "dist" / "result.json").read_text())
+    inproc = json.loads((tmp_path / "inproc" / "result.json").read_text())
+    assert dist["links"]["radio"]["dropped"] > 0
+    assert dist["links"]["radio"]["dropped"] == inproc["links"]["radio"]["dropped"]
+
+
+def test_killed_robot_and_swarm_agent_fail_over_and_the_run_completes(tmp_path: Path) -> None:
+    out = tmp_path / "dist"
+    proc = _up(out, 400)
+    _wait_for_step(out, 100)
+    run_id = json.loads((out / "run.json").read_text())["run_id"]
+    victims = _pids(run_id, "swarm-agent", "--index 0") + _pids(run_id, "robot", "--id 5")
+    assert len(victims) == 2
+    for pid in victims:
+        os.kill(pid, signal.SIGKILL)
+    err = _finish(proc)
+    assert "swarm-agent-0 exited" in err and "robot-5 exited" in err
+    result = json.loads((out / "result.json").read_text())
+    assert result["steps"] == 400 and result["failed_robots"] == [5]
+    kinds = [row.split(",")[1] for row in (out / "events.csv").read_text().splitlines()[1:]]
+    assert "failed" in kinds and "failover" in kinds
+    failover = next(int(r.split(",")[0]) for r in (out / "events.csv").read_text().splitlines()[1:]
+                    if r.split(",")[1] == "failover")
+    assert failover < 400
+
+
+def _garbage(rng: random.Random, keys, run_robots: int) -> list[tuple[str, bytes]]:
+    """Payloads of every bad kind, on every key a role subscribes to."""
+    good = codec.encode("report", step=1, robot=1, swarm=0, leader=0, role=1, ready=False,
+                        pos=[0.1, 0.1], rel_heading=0.0, ir=None, collided=False, odom_kind=2,
+                        odom_value=0.0, contact=None)
+    body = codec.decode(good, "report")
+    import msgpack
+
+    def pack(**change) -> bytes:
+        return msgpack.packb({**body, **change})
+
+    payloads = [
+        bytes(rng.getrandbits(8) for _ in range(64)),
+        pack(v=99), pack(type="nope"), pack(robot="one"), pack(pos=[math.nan, 0.0]),
+        pack(ir=math.inf), pack(extra=1), b"\x91" + b"\x00" * (codec.MAX_PAYLOAD + 10),
+        pack(robot=run_robots + 50), pack(step=10**6), pack(step=0),
+    ]
+    targets = [keys.report(1), keys.plan(), keys.swarm_cmd(0), keys.swarm_stats(0),
+               keys.obs(1), keys.cmd(1), keys.clock(), keys.done("system"), keys.join(),
+               keys.admin("fault"), keys.telemetry("frame"), keys.report(3)]
+    return [(k, p) for k in targets for p in payloads]
+
+
+def test_garbage_on_every_key_is_rejected_and_changes_nothing(tmp_path: Path) -> None:
+    from runtime.bus import ZenohBus
+    from runtime.keys import Keys
+
+    out = tmp_path / "dist"
+    proc = _up(out, 300)
+    _wait_for_step(out, 100)
+    info = json.loads((out / "run.json").read_text())
+    bus = ZenohBus(info["endpoint"])
+    try:
+        for key, payload in _garbage(random.Random(7), Keys(info["run_id"]), 12):
+            bus.publish(key, payload)
+    finally:
+        bus.close()
+    _inproc(tmp_path / "inproc", 300)
+    _finish(proc)
+    assert _coverage(out) == _coverage(tmp_path / "inproc")
+    result = json.loads((out / "result.json").read_text())
+    kinds = {kind for per_role in result["rejected"].values() for kind in per_role}
+    assert {"malformed", "version", "type", "schema", "nonfinite", "oversized"} <= kinds
+    for log in (out / "logs").glob("*.log"):
+        assert "Traceback" not in log.read_text(), log.name
