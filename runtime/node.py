@@ -132,8 +132,11 @@ class Mailbox:
         if family not in ("radio", "body", "control") or msg["type"] == "clock":
             return None
         stamp = msg["step"]
-        if stamp > self.step + 2:
-            return f"future: stamp {stamp} is ahead of step {self.step}"
+        # ahead of the sim's newest clock heard (not of this process's own step, which
+        # lags it when the sim stopped waiting for the process), nothing is genuine
+        now = self.step if self.last_clock is None else max(self.step, self.last_clock)
+        if stamp > now + 2:
+            return f"future: stamp {stamp} is ahead of step {now}"
         if stamp < self.step - self.depth - 2:
             return f"stale: stamp {stamp} is older than step {self.step} - {self.depth}"
         return None

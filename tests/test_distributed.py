@@ -12,6 +12,7 @@ test_fuzz.py.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
@@ -31,7 +32,7 @@ from runtime.config import from_dict
 from runtime.keys import Keys
 
 ROOT = Path(__file__).resolve().parents[1]
-RUN_TIMEOUT = 150.0
+RUN_TIMEOUT = 300.0
 """Seconds a small run may take end to end on a loaded 2-core machine (startup included)."""
 
 pytestmark = pytest.mark.slow
@@ -140,8 +141,9 @@ class Run:
         except codec.Rejected:
             return
         with self.lock:
-            self.step_times.setdefault(step, time.monotonic())
-            self.step = max(self.step, step)
+            if self.step < 0 or step == self.step + 1:  # the sim's, in order (not a fuzzer's)
+                self.step_times[step] = time.monotonic()
+                self.step = step
 
     def wait_step(self, step: int, timeout: float = RUN_TIMEOUT) -> int:
         """Wait until the sim has opened ``step``; returns the step it is at."""
@@ -191,6 +193,21 @@ class Run:
             self.bus.close()
             self.bus = None
 
+    def stop(self) -> None:
+        """Make sure nothing of this run outlives the test (a failed one included): Ctrl-C
+        to the launcher, then SIGKILL to whatever is left of it."""
+        self.close()
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(20)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        for pid in (self.pids() if self.info else {}):
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(pid, signal.SIGKILL)
+
     def result(self) -> dict[str, Any]:
         return json.loads((self.out / "result.json").read_text())
 
@@ -199,6 +216,25 @@ class Run:
 
     def logs(self) -> dict[str, str]:
         return {p.stem: p.read_text() for p in sorted((self.out / "logs").glob("*.log"))}
+
+
+def launcher(tmp_path: Path):
+    """The body of the ``start`` fixture (test_failover.py has one too)."""
+    runs: list[Run] = []
+
+    def make(cfg: dict, *args: str, name: str = "run") -> Run:
+        runs.append(Run(cfg, tmp_path / name, *args))
+        return runs[-1]
+
+    yield make
+    for run in runs:
+        run.stop()
+
+
+@pytest.fixture
+def start(tmp_path):
+    """``start(cfg, *args)``: a :class:`Run` in tmp_path, stopped at the end of the test."""
+    yield from launcher(tmp_path)
 
 
 def assert_gone(pids: dict[int, str], timeout: float = 10.0) -> None:
@@ -230,10 +266,14 @@ def pair(tmp_path_factory):
     cfgs = {"healthy": small_config(), "impaired": small_config(impairment=IMPAIRED)}
     runs = {name: Run(cfg, base / name) for name, cfg in cfgs.items()}
     seen: dict[str, dict[int, str]] = {}
-    for name, run in runs.items():
-        run.connect()  # run.json is written once every child is started
-        seen[name] = run.pids()
-    codes = {name: run.wait() for name, run in runs.items()}
+    try:
+        for name, run in runs.items():
+            run.connect()  # run.json is written once every child is started
+            seen[name] = run.pids()
+        codes = {name: run.wait() for name, run in runs.items()}
+    finally:
+        for run in runs.values():
+            run.stop()
     ref = {name: run_inproc(cfg, base / f"{name}-inproc") for name, cfg in cfgs.items()}
     return runs, codes, seen, ref, base
 
@@ -306,11 +346,11 @@ def test_two_runs_at_once_and_nothing_left_behind(pair):
         assert run.pids() == {}
 
 
-def test_ctrl_c_stops_everything_with_a_partial_result(tmp_path):
+def test_ctrl_c_stops_everything_with_a_partial_result(start):
     """SIGINT to the launcher (Ctrl-C): the sim stops at the step boundary and writes what
     it has, every process exits within seconds, nothing is left behind."""
-    cfg = small_config(steps=100_000, runtime={"checkpoint_every": 100_000})
-    run = Run(cfg, tmp_path / "run")
+    cfg = small_config(steps=5000, runtime={"checkpoint_every": 5000})
+    run = start(cfg)
     run.connect()
     run.wait_step(40)
     pids = run.pids()
@@ -325,7 +365,7 @@ def test_ctrl_c_stops_everything_with_a_partial_result(tmp_path):
     assert_gone(pids, timeout=2.0)
     result = run.result()
     assert result["partial"] is True
-    assert 40 <= result["steps"] < 100_000
+    assert 40 <= result["steps"] < 5000
     cov = rows(run.out / "coverage.csv")
     assert len(cov) == result["steps"] + 1
     assert "stopped (SIGTERM)" in run.log("sim")

@@ -24,7 +24,15 @@ import threading
 import time
 
 import pytest
-from test_distributed import RUN_TIMEOUT, Run, assert_gone, no_tracebacks, rows, small_config
+from test_distributed import (
+    RUN_TIMEOUT,
+    Run,
+    assert_gone,
+    launcher,
+    no_tracebacks,
+    rows,
+    small_config,
+)
 
 from runtime import codec
 
@@ -34,6 +42,11 @@ KILL_AT = 40
 DETECT_STEPS = 10
 """A killed process's liveliness token vanishes within milliseconds on one machine (its TCP
 connection to the router closes); at ~100-300 steps/s that is a few steps."""
+
+
+@pytest.fixture
+def start(tmp_path):
+    yield from launcher(tmp_path)
 
 
 def explored(run: Run) -> list[int]:
@@ -100,8 +113,8 @@ def launcher_reports(run: Run) -> dict[str, int]:
             re.findall(r"swarmrt: (\S+) exited with code (-?\d+)", run.stderr.read_text())}
 
 
-def test_killed_robot_is_marked_failed_and_the_swarm_goes_on(tmp_path):
-    run = Run(small_config(steps=200), tmp_path / "run")
+def test_killed_robot_is_marked_failed_and_the_swarm_goes_on(start):
+    run = start(small_config(steps=200))
     run.connect()
     pids = run.pids()
     at = kill(run, "robot-1")
@@ -122,8 +135,8 @@ def test_killed_robot_is_marked_failed_and_the_swarm_goes_on(tmp_path):
     assert_gone(pids)
 
 
-def test_killed_swarm_agent_is_replaced_by_a_standby_within_a_few_steps(tmp_path):
-    run = Run(small_config(steps=200), tmp_path / "run")
+def test_killed_swarm_agent_is_replaced_by_a_standby_within_a_few_steps(start):
+    run = start(small_config(steps=200))
     run.connect()
     run.wait_step(5)
     assert "serves swarm 0 from step 0" in run.log("swarm-agent-0")
@@ -148,8 +161,8 @@ def test_killed_swarm_agent_is_replaced_by_a_standby_within_a_few_steps(tmp_path
     no_tracebacks(run.logs())
 
 
-def test_killed_system_agent_swarms_go_on_without_plans(tmp_path):
-    run = Run(small_config(steps=200), tmp_path / "run")
+def test_killed_system_agent_swarms_go_on_without_plans(start):
+    run = start(small_config(steps=200))
     run.connect()
     plans = Listener(run, run.keys.plan(), "plan")
     reports = Listener(run, run.keys.all_reports(), "report")
@@ -169,11 +182,11 @@ def test_killed_system_agent_swarms_go_on_without_plans(tmp_path):
     no_tracebacks(run.logs())
 
 
-def test_restart_crashed_brings_back_a_robot_and_the_system_agent(tmp_path):
+def test_restart_crashed_brings_back_a_robot_and_the_system_agent(start):
     """With restart_crashed, the launcher restarts both. The robot claims its id back and
     its body moves again; the system agent resumes from the reports, with the swarm as the
     robots report it, and plans again."""
-    run = Run(small_config(steps=400, runtime={"restart_crashed": True}), tmp_path / "run")
+    run = start(small_config(steps=400, runtime={"restart_crashed": True}))
     run.connect()
     plans = Listener(run, run.keys.plan(), "plan")
     reports = Listener(run, run.keys.report(2), "report")
@@ -219,9 +232,9 @@ def test_restart_crashed_brings_back_a_robot_and_the_system_agent(tmp_path):
     no_tracebacks(run.logs())
 
 
-def test_killed_sim_every_role_exits_with_a_clear_error_and_partial_results(tmp_path):
-    cfg = small_config(steps=100_000, runtime={"checkpoint_every": 20})
-    run = Run(cfg, tmp_path / "run")
+def test_killed_sim_every_role_exits_with_a_clear_error_and_partial_results(start):
+    cfg = small_config(steps=5000, runtime={"checkpoint_every": 20})
+    run = start(cfg)
     run.connect()
     pids = run.pids()
     at = kill(run, "sim", at=50)
