@@ -27,7 +27,6 @@ from pathlib import Path
 from typing import Any
 
 from runtime.config import RunConfig, load
-from runtime.outputs import write_atomic
 
 STOP_GRACE = 5.0
 """Seconds a child has between SIGTERM and SIGKILL."""
@@ -119,6 +118,7 @@ class Launcher:
     def run(self) -> dict[str, Any]:
         """Run the episode; returns result.json's content."""
         from runtime.bus import wait_listening
+        from runtime.outputs import write_atomic  # (matplotlib: not in the role processes)
 
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.logs.mkdir(exist_ok=True)

@@ -29,7 +29,6 @@ from runtime.impairment import LinkStats
 from runtime.inproc import obs_message
 from runtime.keys import BadKey
 from runtime.node import Message, Node
-from runtime.outputs import write_run
 from runtime.record import EpisodeRecord
 from sim.maps import resolve_env
 from sim.world import IDLE, World
@@ -467,6 +466,8 @@ class Simulator:
             "steps_per_second": round(rec.steps / max(time.perf_counter() - self.started,
                                                       1e-9), 1),
         })
+        from runtime.outputs import write_run  # matplotlib: not in every role's process
+
         return write_run(self.out_dir, self.grid, self.world.explored_mask(0), rec,
                          self.cfg.to_dict(), figure=not partial)
 
