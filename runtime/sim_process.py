@@ -377,7 +377,9 @@ class Simulator:
 
     def _done_roles(self, t: int) -> set[str]:
         prefix = self.node.keys.done("x")[: -len("x")]
-        return {key[len(prefix):] for key, by in self.node.mail.store.items()
+        with self.node.mail.cond:  # the bus threads add keys meanwhile
+            items = list(self.node.mail.store.items())
+        return {key[len(prefix):] for key, by in items
                 if key.startswith(prefix) and t in by}
 
     def _count_timeouts(self, t: int, alive: list[int], late_agents: list[str]) -> None:

@@ -94,7 +94,8 @@ def processes() -> dict[int, str]:
 class Run:
     """One ``swarmrt up`` in a subprocess, watched over its own Zenoh session."""
 
-    def __init__(self, cfg: dict, out: Path, *args: str, env: dict | None = None) -> None:
+    def __init__(self, cfg: dict, out: Path, *args: str, env: dict | None = None,
+                 command: tuple[str, ...] = ("up",)) -> None:
         self.cfg = cfg
         self.out = out
         out.mkdir(parents=True, exist_ok=True)
@@ -105,7 +106,7 @@ class Run:
         self.stderr = out.parent / f"{out.name}.stderr"
         with open(self.stdout, "wb") as so, open(self.stderr, "wb") as se:
             self.proc = subprocess.Popen(
-                [sys.executable, "-m", "runtime.cli", "up", "--config", str(config),
+                [sys.executable, "-m", "runtime.cli", *command, "--config", str(config),
                  "--out", str(out), "--rerun", "off", *args],
                 cwd=ROOT, stdout=so, stderr=se, stdin=subprocess.DEVNULL,
                 env={**os.environ, **(env or {})})
@@ -261,10 +262,12 @@ IMPAIRED = [{"loss": 0.3}, {"delay": 3}]
 @pytest.fixture(scope="module")
 def pair(tmp_path_factory):
     """A healthy and an impaired distributed run, started at the same time (so this is also
-    the two-runs-at-once test), and the in-process run of each config."""
+    the two-runs-at-once test), one by ``swarmrt up``, one by ``swarmrt run --mode
+    distributed``, and the in-process run of each config."""
     base = tmp_path_factory.mktemp("distributed")
     cfgs = {"healthy": small_config(), "impaired": small_config(impairment=IMPAIRED)}
-    runs = {name: Run(cfg, base / name) for name, cfg in cfgs.items()}
+    commands = {"healthy": ("up",), "impaired": ("run", "--mode", "distributed")}
+    runs = {name: Run(cfg, base / name, command=commands[name]) for name, cfg in cfgs.items()}
     seen: dict[str, dict[int, str]] = {}
     try:
         for name, run in runs.items():
