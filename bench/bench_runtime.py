@@ -130,11 +130,12 @@ THREAD_KINDS = {"main": "main thread", "python": "Python callback threads",
 def cpu_window(procs: dict[int, str], clock: dict[int, float], seconds: float
                ) -> dict[str, Any]:
     """CPU ms per lockstep step per role (whole class and per process) over ``seconds``,
-    and one robot's split by thread."""
-    robot = next((p for p, r in procs.items() if r == "robot"), None)
-    names = threads(robot) if robot else {}
+    and the robots' split by thread (mean per robot; /proc counts in 10 ms ticks, so one
+    robot alone is too coarse)."""
+    robots = [p for p, r in procs.items() if r == "robot"]
+    names = {p: threads(p) for p in robots}
     before = {p: cpu_seconds(p) for p in procs}
-    tbefore = {t: cpu_seconds(robot, t) for t in names}
+    tbefore = {(p, t): cpu_seconds(p, t) for p in robots for t in names[p]}
     s0 = max(clock)
     time.sleep(seconds)
     s1 = max(clock)
@@ -143,9 +144,9 @@ def cpu_window(procs: dict[int, str], clock: dict[int, float], seconds: float
     for p, role in procs.items():
         per[role].append((cpu_seconds(p) - before[p]) * 1000 / n)
     split: collections.Counter[str] = collections.Counter()
-    for t, name in names.items():
-        kind = THREAD_KINDS.get(name.split("-")[0], name)
-        split[kind] += (cpu_seconds(robot, t) - tbefore[t]) * 1000 / n
+    for (p, t), start in tbefore.items():
+        kind = THREAD_KINDS.get(names[p][t].split("-")[0], names[p][t])
+        split[kind] += (cpu_seconds(p, t) - start) * 1000 / n / max(1, len(robots))
     total = sum(sum(v) for v in per.values())
     return {"steps": n, "total_ms": round(total, 2),
             "cores_bound_steps_per_second": round(os.cpu_count() * 1000 / total, 1)
@@ -373,7 +374,7 @@ def describe(f: dict[str, Any], goal: float, bound: float) -> str:
         lines.append(f"  CPU per step (over {cpu['steps']} steps): {cpu['total_ms']} ms = "
                      f"{roles}; so at most {cpu['cores_bound_steps_per_second']} steps/s on "
                      f"{os.cpu_count()} idle cores")
-        lines.append("  one robot's CPU per step by thread: " + ", ".join(
+        lines.append("  a robot's CPU per step by thread (mean of all): " + ", ".join(
             f"{k} {v} ms" for k, v in cpu["robot_threads_ms"].items()))
     for who in ("sim", "robot"):
         if f[f"{who}_profile"]:
