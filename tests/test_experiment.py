@@ -152,6 +152,31 @@ def test_changed_config_into_the_same_dir_is_an_error(smoke: Path, tmp_path: Pat
         run_experiment(changed, smoke, workers=1)
 
 
+def test_a_retrained_method_c_policy_makes_the_old_runs_incomparable(tmp_path: Path) -> None:
+    """Method C's runs depend on the policy file's content, not only on the config."""
+    from test_method_c import random_policy
+
+    policy = random_policy(tmp_path / "policy.npz")
+    config = tmp_path / "c.toml"
+    config.write_text("[experiment]\nmethods = ['B', 'C']\nenvs = ['A']\nepisodes = 3\n"
+                      f"steps = 40\n[policy]\nfile = '{policy}'\n")
+    out = tmp_path / "out"
+    report = run_experiment(config, out, workers=1)
+    assert report["executed"] == 6
+    # C is also compared with B, the method it adds the policy to.
+    row = report["summary"]["environments"]["A"]["C"]
+    assert row["vs_added_to"]["method"] == "B" and 0 < row["vs_added_to"]["p"] <= 1
+    assert row["vs_added_to"]["t50_p"] is None  # no episode reaches 50 % in 40 steps
+    assert report["summary"]["environments"]["A"]["B"]["vs_added_to"] is None
+    assert run_experiment(config, out, workers=1)["executed"] == 0
+    random_policy(policy, seed=1)  # retrained in place
+    with pytest.raises(ExperimentError, match="policy_sha256"):
+        run_experiment(config, out, workers=1)
+    policy.unlink()
+    with pytest.raises(ExperimentError, match="policy.npz: No such file"):
+        run_experiment(config, tmp_path / "other", workers=1)
+
+
 def test_a_run_file_of_another_config_is_an_error(smoke: Path, tmp_path: Path) -> None:
     out = tmp_path / "out"
     shutil.copytree(smoke, out)
@@ -176,12 +201,12 @@ def test_every_shipped_experiment_config_loads(path: Path) -> None:
         for method in exp.methods:
             cfg = exp.run_config(env, method, seed=exp.seed)
             assert (cfg.run.env, cfg.run.method, cfg.run.steps) == (env, method, exp.steps)
-            assert cfg.system.branching == (method == "B")
+            assert cfg.system.branching == (method in ("B", "C"))
 
 
 def test_paper_config_is_the_papers_design() -> None:
     exp = load_experiment(PAPER)
-    assert exp.methods == ("A", "B", "random") and exp.envs == ("A", "B", "C")
+    assert exp.methods == ("A", "B", "C", "random") and exp.envs == ("A", "B", "C")
     assert exp.episodes == 20
     assert exp.out == Path("results/paper")
     note = (ROOT / "docs" / "experiments.md").read_text()

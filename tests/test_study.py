@@ -186,7 +186,7 @@ def test_the_full_study_config_is_the_issues_grid():
     study = load_study(ROOT / "experiments" / "comm.toml")
     assert study.loss == (0.0, 0.1, 0.3, 0.5, 0.7, 0.9) and study.delay == (0, 2, 5, 10, 20)
     assert study.bursty == (False, True) and study.envs == ("B", "C")
-    assert study.methods == ("A", "B") and study.episodes >= 20
+    assert study.methods == ("A", "B", "C") and study.episodes >= 20 and study.steps == 999
     slugs = [c.slug for c in study.conditions()]
     assert len(slugs) == len(set(slugs)) == 6 * 5 * 2 - 5 + len(study.scenarios)
     assert set(study.windows()) == {"agent-cut", "robot-cut", "radio-down", "swarm-split"}
@@ -286,7 +286,13 @@ def test_method_c_runs_in_a_study_and_its_policy_is_part_of_the_results(tmp_path
     assert {r["method"] for r in res.runs} == {"B", "C"}
     b, c = res.select(CLEAN, "A", "B"), res.select(CLEAN, "A", "C")
     assert [r["timeline"]["explored"] for r in b] != [r["timeline"]["explored"] for r in c]
-    assert "| C: median [IQR] |" in write_report(out, tmp_path / "c.md").read_text()
+    report = write_report(out, tmp_path / "c.md").read_text()
+    assert "| C: median [IQR] |" in report
+    # C is compared with B (the method it adds to), cell by cell, in the findings and table.
+    assert "| C - B (pts) | p C:B (MWU) | p C:B (Holm) |" in report
+    assert "Environment A: C's median final rate is significantly above B's in" in report
+    assert "the learned policy is " in report and "B - A" not in report.split("## Figures")[0]
+    assert (tmp_path / "c" / "c_minus_b.png").exists()
     random_policy(policy, seed=1)  # retrained in place
     with pytest.raises(StudyError, match="another Method C policy"):
         run_study(study, out=out, workers=1)

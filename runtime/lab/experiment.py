@@ -67,6 +67,8 @@ from swarmrt.sim.maps import BUILTIN_NAMES, MapError, resolve_env
 DEFAULT_SEED = 1000
 DEFAULT_BATCH = 20
 BASELINE = "A"
+LEARNED_OVER = {"C": "B"}
+"""A method compared with the one it adds to as well (C: the learned policy on top of B)."""
 """The method every other method is compared with (improvement, Mann–Whitney p)."""
 LATE_STEP = 500
 """A branch after this step is one the environment caused, not the deployment (issue 10's
@@ -235,12 +237,28 @@ def load_experiment(path: str | Path, episodes: int | None = None, steps: int | 
 
 
 def hashed_config(cfg: RunConfig) -> dict[str, Any]:
-    """The part of a run config that decides its result, seed left out (it names the run)."""
+    """The part of a run config that decides its result, seed left out (it names the run).
+
+    For Method C that includes the policy file's content (``policy_sha256``): a retrained
+    policy in the same file changes every trajectory while the config stays the same."""
     data = cfg.to_dict()
     for name in _UNHASHED:
         data.pop(name, None)
     data["run"] = {k: v for k, v in data["run"].items() if k != "seed"}
+    if cfg.run.method == "C":
+        data["policy_sha256"] = _policy_digest(cfg)
     return data
+
+
+def _policy_digest(cfg: RunConfig) -> str:
+    from swarmrt.agents.policy import policy_path
+
+    path = policy_path(cfg)
+    try:
+        return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+    except OSError as err:
+        raise ExperimentError(f"Method C's policy {path}: {err.strerror}; train one "
+                              f"(`swarmrt train`) or set [policy] file") from None
 
 
 def config_hash(cfg: RunConfig) -> str:
@@ -632,6 +650,7 @@ def summarise(exp: Experiment, runs: list[dict[str, Any]]) -> dict[str, Any]:
                 "improvement_points": None, "improvement_percent": None,
                 "median_improvement_points": None,
                 "mann_whitney_vs_A": None,
+                "vs_added_to": None,
             }
             if base_rates is not None and method != BASELINE:
                 row["improvement_points"] = (mean - base_mean) * 100.0
@@ -640,6 +659,9 @@ def summarise(exp: Experiment, runs: list[dict[str, Any]]) -> dict[str, Any]:
                 row["median_improvement_points"] = (med - base_median) * 100.0
                 test = mann_whitney_u(rates, base_rates)
                 row["mann_whitney_vs_A"] = {"u": test.u, "p": test.p, "method": test.method}
+            over = LEARNED_OVER.get(method)
+            if over is not None and by.get((env, over)):
+                row["vs_added_to"] = versus(results, by[(env, over)], over, exp.steps)
             envs[env][method] = row
     hashes = {f"{e}-{m}": config_hash(exp.run_config(e, m)) for e in exp.envs
               for m in exp.methods}
@@ -648,6 +670,25 @@ def summarise(exp: Experiment, runs: list[dict[str, Any]]) -> dict[str, Any]:
                            "seeds": [exp.seed, exp.seed + exp.episodes - 1],
                            "steps": exp.steps, "config_hashes": hashes},
             "environments": envs}
+
+
+def versus(results: list[dict[str, Any]], other: list[dict[str, Any]], name: str,
+           steps: int) -> dict[str, Any]:
+    """One method's runs against another's (``name``): the differences of the means and of
+    the medians of R(T) in points, and two-sided Mann-Whitney U p-values of R(T) and of the
+    steps to 50 % (an episode that never reached 50 % counts as ``steps + 1``)."""
+    rates = [r["final_exploration_rate"] for r in results]
+    base = [r["final_exploration_rate"] for r in other]
+
+    def t50(rows: list[dict[str, Any]]) -> list[int]:
+        return [steps + 1 if r["steps_to_50"] is None else r["steps_to_50"] for r in rows]
+
+    mine, theirs = t50(results), t50(other)
+    t50_p = (None if set(mine) == set(theirs) == {steps + 1}
+             else mann_whitney_u(mine, theirs).p)
+    return {"method": name, "points": (float(np.mean(rates)) - float(np.mean(base))) * 100.0,
+            "median_points": (float(np.median(rates)) - float(np.median(base))) * 100.0,
+            "p": mann_whitney_u(rates, base).p, "t50_p": t50_p}
 
 
 def _pct(x: float | None, digits: int = 1) -> str:

@@ -29,11 +29,13 @@ PAPER_NUMBERS: dict[tuple[str, str], str] = {
     ("A", "B"): "mean 96.8%, IQR 1.8",
     ("B", "B"): "B−A +9.8",
     ("C", "B"): "B−A +16.2",
+    ("B", "C"): "C−A +11.5",
+    ("C", "C"): "C−A +16.2",
 }
 """What the paper (Section IV-B) reports per environment x method: B's mean in Environment A
 and its IQR there (the smallest), and B's improvement over A in Environments B and C ("+9.8%"
-and "+16.2%"; it does not say whether points or percent of A). It gives no absolute rate for
-A, and no other row."""
+and "+16.2%"; it does not say whether points or percent of A), and C's over A in
+Environments B and C (+11.5 and +16.2). It gives no absolute rate for A, and no other row."""
 
 
 def _pct(x: float | None) -> str:
@@ -54,8 +56,8 @@ def results_table(summary: dict[str, Any]) -> list[str]:
     lines = [
         "| Env | Method | n | Mean | Median | IQR (Q1–Q3) | Stalled | t50 (reached) "
         "| t80 (reached) | Efficiency R(T)/T | −A: means / medians (points) | p (MWU vs A) "
-        "| Paper |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| C−B: means / medians (points); p R(T), p t50 | Paper |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for env, methods in summary["environments"].items():
         for method, r in methods.items():
@@ -70,8 +72,15 @@ def results_table(summary: dict[str, Any]) -> list[str]:
                 f"{r['stalled']}/{r['n']} | {_steps(r['steps_to_50'])} "
                 f"({_of(r['steps_to_50'])}) | {_steps(r['steps_to_80'])} "
                 f"({_of(r['steps_to_80'])}) | {r['efficiency_mean']:.3g} | {diff} | {p} | "
-                f"{PAPER_NUMBERS.get((env, method), '–')} |")
+                f"{_versus(r.get('vs_added_to'))} | {PAPER_NUMBERS.get((env, method), '–')} |")
     return lines
+
+
+def _versus(v: dict[str, Any] | None) -> str:
+    if v is None:
+        return "–"
+    t50 = "–" if v["t50_p"] is None else f"{v['t50_p']:.2g}"
+    return f"{v['points']:+.1f} / {v['median_points']:+.1f}; {v['p']:.2g}, {t50}"
 
 
 def events_table(summary: dict[str, Any]) -> list[str]:
@@ -133,7 +142,10 @@ def generated_block(command: str, exp: Experiment, summary: dict[str, Any],
         "0.5 points over some 500 steps while below 80%. t50 / t80: median steps to 50% / 80% "
         "over the episodes that reached it (how many did). −A: this method's mean and median "
         "minus A's, in points. p: two-sided Mann–Whitney U of the final rates against A's "
-        "(exact without ties, else the tie-corrected normal approximation).",
+        "(exact without ties, else the tie-corrected normal approximation). C−B: Method C "
+        "(the learned policy on top of B) against B, the same way: means and medians in "
+        "points, then Mann–Whitney p of the final rates and of the steps to 50% (an episode "
+        "that never reached 50% counts as T + 1; – when no episode of either did).",
         "",
         *events_table(summary),
         "",

@@ -4,14 +4,16 @@ Reads OUT/study.json and every run file of a study (:mod:`swarmrt.runtime.lab.st
 writes one Markdown page with:
 
 - what was run (conditions, environments, methods, episodes, seeds, steps);
-- computed findings: where Method B's branching and merging beats or trails Method A under
+- computed findings: where Method B's branching and merging beats or trails Method A, and
+  where Method C's learned policy beats or trails Method B (when the study runs C), under
   loss and delay (Mann-Whitney U per cell, Holm-corrected over the grid of an environment),
   and what each scenario did against the unimpaired run of the same seed (Wilcoxon signed
   rank on the paired final rates);
-- tables: every grid cell (n, median and IQR, mean, B - A, p), the references, the scenarios
+- tables: every grid cell (n, median and IQR, mean, B - A, C - B, p), the references, the scenarios
   (final rate, its paired change, robots lost, steps to rejoin, events in the window);
 - figures (in a folder beside the page): final rate vs loss and vs delay (median and IQR band
-  per method), steps to 50 % vs loss, branches and merges vs loss, B - A over loss x delay,
+  per method), steps to 50 % vs loss, branches and merges vs loss, B - A (and C - B) over
+  loss x delay,
   the scenarios' final rates, and the partitions' timelines.
 
 A run file that cannot be read is counted and named in the page, not skipped silently.
@@ -40,6 +42,8 @@ from swarmrt.runtime.lab.study import CLEAN, StudyError
 ALPHA = 0.05
 """The significance level of the findings (after Holm's correction where many tests)."""
 REFERENCE_STYLE = {"random": ":", "levy": "-.", "frontier": "--"}
+PAIRS = (("A", "B", "branch/merge"), ("B", "C", "the learned policy"))
+"""The comparisons a study reports, (first, second, what second adds), when it ran both."""
 
 
 @dataclass
@@ -159,7 +163,8 @@ def dropped_share(runs: list[dict[str, Any]]) -> float | None:
 
 @dataclass
 class Comparison:
-    """B against A in one grid cell of one environment."""
+    """One method (``second``, final rates ``b``) against another (``first``, ``a``) in one
+    grid cell of one environment."""
 
     condition: dict[str, Any]
     env: str
@@ -167,11 +172,18 @@ class Comparison:
     b: np.ndarray
     p: float
     p_holm: float = 1.0
+    first: str = "A"
+    second: str = "B"
 
     @property
     def difference(self) -> float:
-        """Median of B minus median of A, in points."""
+        """Median of ``second`` minus median of ``first``, in points."""
         return float(np.median(self.b) - np.median(self.a)) * 100.0
+
+    @property
+    def label(self) -> str:
+        """'B - A'."""
+        return f"{self.second} - {self.first}"
 
 
 def comparisons(res: Results, first: str = "A", second: str = "B") -> dict[str, list[Comparison]]:
@@ -185,11 +197,18 @@ def comparisons(res: Results, first: str = "A", second: str = "B") -> dict[str, 
         for c in res.conditions("grid"):
             a, b = res.finals(c["slug"], env, first), res.finals(c["slug"], env, second)
             if len(a) and len(b):
-                rows.append(Comparison(c, env, a, b, mann_whitney_u(b, a).p))
+                rows.append(Comparison(c, env, a, b, mann_whitney_u(b, a).p,
+                                       first=first, second=second))
         for row, p in zip(rows, holm([r.p for r in rows]), strict=True):
             row.p_holm = p
         out[env] = rows
     return out
+
+
+def all_comparisons(res: Results) -> dict[tuple[str, str, str], dict[str, list[Comparison]]]:
+    """Every pair of :data:`PAIRS` the study ran, keyed by the pair."""
+    pairs = {pair: comparisons(res, pair[0], pair[1]) for pair in PAIRS}
+    return {pair: comps for pair, comps in pairs.items() if comps}
 
 
 def paired_change(res: Results, scenario: str, env: str, method: str
@@ -323,12 +342,13 @@ def figure_events_vs_loss(res: Results, path: Path) -> None:
 
 
 def figure_difference_map(res: Results, comps: dict[str, list[Comparison]], path: Path) -> None:
-    """B - A (median, points) over loss x delay, per environment and loss kind; cells where
-    the difference is significant (Holm) are marked."""
+    """second - first (e.g. B - A, median, points) over loss x delay, per environment and loss
+    kind; cells where the difference is significant (Holm) are marked."""
     s = res.study
     kinds = s["bursty"]
     fig, axes = _panels(len(s["envs"]), rows=len(kinds), height=3.4)
     losses, delays = s["loss"], s["delay"]
+    label = next((c.label for rows in comps.values() for c in rows), "B - A")
     for j, env in zip(range(len(s["envs"])), s["envs"], strict=True):
         by = {(c.condition["loss"], c.condition["delay"], c.condition["bursty"]): c
               for c in comps.get(env, [])}
@@ -357,7 +377,7 @@ def figure_difference_map(res: Results, comps: dict[str, list[Comparison]], path
             ax.set_yticks(range(len(delays)), [str(x) for x in delays])
             ax.set_xlabel("loss rate")
             ax.set_ylabel("delay (steps)")
-            ax.set_title(f"Env {env}, {'bursts' if bursty else 'i.i.d.'}: B - A (points)",
+            ax.set_title(f"Env {env}, {'bursts' if bursty else 'i.i.d.'}: {label} (points)",
                          fontsize=9)
     fig.tight_layout()
     _save(fig, path)
@@ -460,38 +480,44 @@ def _cell_stats(res: Results, slug: str, env: str, method: str) -> str:
     return f"{_pct(s['median'])} [{_pct(s['q1'])}–{_pct(s['q3'])}]"
 
 
-def _where_it_breaks(line: list[Comparison], key: str, what: str) -> str:
-    """Along a line of grid cells (in increasing ``key``), up to where branch/merge (B) is
-    significantly ahead of A, and the first level from which it is not."""
+def _where_it_breaks(line: list[Comparison], key: str, what: str,
+                     subject: str = "branch/merge") -> str:
+    """Along a line of grid cells (in increasing ``key``), up to where ``subject`` (the second
+    method, e.g. B's branch/merge) is significantly ahead of the first, and the first level
+    from which it is not."""
     ahead = [r.p_holm < ALPHA and r.difference > 0 for r in line]
     level = [r.condition[key] for r in line]
     if all(ahead):
-        return f"branch/merge is significantly ahead at every {what} tested (up to {level[-1]:g})."
+        return f"{subject} is significantly ahead at every {what} tested (up to {level[-1]:g})."
     if not any(ahead):
-        return f"branch/merge is not significantly ahead at any {what} tested."
+        return f"{subject} is not significantly ahead at any {what} tested."
     first = ahead.index(False)
     r = line[first]
     if first == 0:
         held = [level[i] for i, a in enumerate(ahead) if a]
-        return (f"branch/merge is not significantly ahead at {what} {level[0]:g}, but is at "
+        return (f"{subject} is not significantly ahead at {what} {level[0]:g}, but is at "
                 f"{', '.join(f'{x:g}' for x in held)}.")
     again = [level[i] for i in range(first + 1, len(line)) if ahead[i]]
-    return (f"branch/merge is significantly ahead up to {what} {level[first - 1]:g} and not "
-            f"at {level[first]:g} (B - A {r.difference:+.1f} points, Holm p {_p(r.p_holm)})"
-            + (f"; ahead again at {', '.join(f'{x:g}' for x in again)}" if again else "")
-            + ".")
+    return (f"{subject} is significantly ahead up to {what} {level[first - 1]:g} and not "
+            f"at {level[first]:g} ({r.label} {r.difference:+.1f} points, Holm p "
+            f"{_p(r.p_holm)})" + (f"; ahead again at {', '.join(f'{x:g}' for x in again)}"
+                                  if again else "") + ".")
 
 
-def findings(res: Results, comps: dict[str, list[Comparison]]) -> list[str]:
-    """The study's findings as sentences computed from the tables (no judgement added)."""
+def pair_findings(res: Results, comps: dict[str, list[Comparison]], subject: str) -> list[str]:
+    """What one pair's comparisons say, per environment: how many cells are significant
+    either way, and along the loss and delay axes up to where the second method is ahead."""
     out = []
     for env, rows in comps.items():
+        if not rows:
+            continue
+        first, second, label = rows[0].first, rows[0].second, rows[0].label
         better = [r for r in rows if r.p_holm < ALPHA and r.difference > 0]
         worse = [r for r in rows if r.p_holm < ALPHA and r.difference < 0]
-        out.append(f"Environment {env}: B's median final rate is significantly above A's in "
-                   f"{len(better)} of {len(rows)} grid cells and significantly below in "
-                   f"{len(worse)} (Mann-Whitney U, Holm-corrected over the {len(rows)} cells, "
-                   f"alpha {ALPHA}).")
+        out.append(f"Environment {env}: {second}'s median final rate is significantly above "
+                   f"{first}'s in {len(better)} of {len(rows)} grid cells and significantly "
+                   f"below in {len(worse)} (Mann-Whitney U, Holm-corrected over the "
+                   f"{len(rows)} cells, alpha {ALPHA}).")
         for bursty in res.study["bursty"]:
             line = [r for r in rows if r.condition["delay"] == 0 and
                     (r.condition["bursty"] == bursty or r.condition["loss"] == 0)]
@@ -501,19 +527,28 @@ def findings(res: Results, comps: dict[str, list[Comparison]]) -> list[str]:
             kind = "bursty" if bursty else "i.i.d."
             steps = ", ".join(f"{r.condition['loss']:g}: {r.difference:+.1f}"
                               + ("*" if r.p_holm < ALPHA else "") for r in line)
-            out.append(f"Environment {env}, {kind} loss without delay, B - A in points by "
+            out.append(f"Environment {env}, {kind} loss without delay, {label} in points by "
                        f"loss rate (* significant): {steps}.")
             out.append(f"Environment {env}, {kind} loss without delay: "
-                       + _where_it_breaks(line, "loss", "loss rate"))
+                       + _where_it_breaks(line, "loss", "loss rate", subject))
         delays = sorted((r for r in rows if r.condition["loss"] == 0),
                         key=lambda r: r.condition["delay"])
         if len(delays) > 1:
             steps = ", ".join(f"{r.condition['delay']}: {r.difference:+.1f}"
                               + ("*" if r.p_holm < ALPHA else "") for r in delays)
-            out.append(f"Environment {env}, delay without loss, B - A in points by delay "
+            out.append(f"Environment {env}, delay without loss, {label} in points by delay "
                        f"(steps): {steps}.")
             out.append(f"Environment {env}, delay without loss: "
-                       + _where_it_breaks(delays, "delay", "delay"))
+                       + _where_it_breaks(delays, "delay", "delay", subject))
+    return out
+
+
+def findings(res: Results, pairs: dict[tuple[str, str, str], dict[str, list[Comparison]]]
+             ) -> list[str]:
+    """The study's findings as sentences computed from the tables (no judgement added)."""
+    out = []
+    for (_, _, subject), comps in pairs.items():
+        out += pair_findings(res, comps, subject)
     for name in res.study["scenarios"]:
         for env in res.study["envs"]:
             for m in res.study["methods"]:
@@ -536,22 +571,28 @@ def _header(names: list[str]) -> list[str]:
     return [_row(names), "|" + "---|" * len(names)]
 
 
-def grid_table(res: Results, comps: dict[str, list[Comparison]], env: str) -> list[str]:
-    """One row per grid cell of one environment."""
+def grid_table(res: Results, pairs: dict[tuple[str, str, str], dict[str, list[Comparison]]],
+               env: str) -> list[str]:
+    """One row per grid cell of one environment: every method's median [IQR], then per pair
+    (B - A, C - B) the difference of the medians and its p, raw and Holm-corrected."""
     methods = res.study["methods"]
-    by = {c.condition["slug"]: c for c in comps.get(env, [])}
+    by = {pair: {c.condition["slug"]: c for c in comps.get(env, [])}
+          for pair, comps in pairs.items()}
+    diff_cols = [f"{col}" for (a, b, _) in pairs
+                 for col in (f"{b} - {a} (pts)", f"p {b}:{a} (MWU)", f"p {b}:{a} (Holm)")]
     lines = _header(["loss", "delay", "loss kind", *(f"{m}: median [IQR]" for m in methods),
-                     "B - A (pts)", "p (MWU)", "p (Holm)", "dropped", "branches B",
-                     "merges B"])
+                     *diff_cols, "dropped", "branches B", "merges B"])
     for c in res.conditions("grid"):
-        comp = by.get(c["slug"])
         b_runs = res.select(c["slug"], env, "B")
         share = dropped_share([r for m in methods for r in res.select(c["slug"], env, m)])
+        diffs = []
+        for pair in pairs:
+            comp = by[pair].get(c["slug"])
+            diffs += ["–", "–", "–"] if comp is None else [
+                f"{comp.difference:+.1f}", _p(comp.p), _p(comp.p_holm)]
         lines.append(_row([
             f"{c['loss']:g}", c["delay"], "bursts" if c["bursty"] else "i.i.d.",
-            *(_cell_stats(res, c["slug"], env, m) for m in methods),
-            "–" if comp is None else f"{comp.difference:+.1f}",
-            "–" if comp is None else _p(comp.p), "–" if comp is None else _p(comp.p_holm),
+            *(_cell_stats(res, c["slug"], env, m) for m in methods), *diffs,
             "–" if share is None else f"{share:.0%}",
             f"{np.mean([r['result']['branches'] for r in b_runs]):.1f}" if b_runs else "–",
             f"{np.mean([r['result']['merges'] for r in b_runs]):.1f}" if b_runs else "–"]))
@@ -643,7 +684,7 @@ def write_report(results: Path, out: Path = Path("docs/study.md")) -> Path:
     out = Path(out)
     figs = out.with_suffix("")
     s = res.study
-    comps = comparisons(res)
+    pairs = all_comparisons(res)
     rel = figs.name
     plots = [("final_vs_loss.png", "Final exploration rate vs loss (no delay)",
               lambda p: figure_final_vs(res, "loss", p)),
@@ -653,8 +694,10 @@ def write_report(results: Path, out: Path = Path("docs/study.md")) -> Path:
               lambda p: figure_t50_vs_loss(res, p)),
              ("events_vs_loss.png", "Branches and merges vs loss",
               lambda p: figure_events_vs_loss(res, p)),
-             ("b_minus_a.png", "B - A over loss x delay (* significant after Holm)",
-              lambda p: figure_difference_map(res, comps, p)),
+             *[(f"{b.lower()}_minus_{a.lower()}.png",
+                f"{b} - {a} over loss x delay (* significant after Holm)",
+                lambda p, comps=comps: figure_difference_map(res, comps, p))
+               for (a, b, _), comps in pairs.items()],
              ("scenarios.png", "Final rate per scenario", lambda p: figure_scenarios(res, p)),
              ("partitions.png", "Partition timelines against the unimpaired run",
               lambda p: figure_partitions(res, p))]
@@ -681,7 +724,7 @@ def write_report(results: Path, out: Path = Path("docs/study.md")) -> Path:
         "",
         "## Findings (computed from the tables below)",
         "",
-        *[f"- {f}" for f in findings(res, comps)],
+        *[f"- {f}" for f in findings(res, pairs)],
         "",
     ]
     if res.unreadable:
@@ -693,11 +736,12 @@ def write_report(results: Path, out: Path = Path("docs/study.md")) -> Path:
     lines += ["## Unimpaired runs and references", "", *reference_table(res), ""]
     for env in s["envs"]:
         lines += [f"## The grid, Environment {env}", "",
-                  "R(T) in %; B - A: difference of the medians in points; p: two-sided "
-                  "Mann-Whitney U of B's final rates against A's, and Holm-corrected over the "
-                  "environment's grid; dropped: the share of radio copies the impairment "
-                  "dropped; branches and merges: means per episode of Method B.", "",
-                  *grid_table(res, comps, env), ""]
+                  "R(T) in %; B - A (C - B): difference of the medians in points; p: "
+                  "two-sided Mann-Whitney U of B's final rates against A's (C's against B's), "
+                  "and Holm-corrected over the environment's grid; dropped: the share of "
+                  "radio copies the impairment dropped; branches and merges: means per "
+                  "episode of Method B.", "",
+                  *grid_table(res, pairs, env), ""]
     if s["scenarios"]:
         lines += ["## Scenarios", "",
                   "Change: median over seeds of R(T) under the scenario minus R(T) of the "
