@@ -298,6 +298,28 @@ def test_method_c_runs_in_a_study_and_its_policy_is_part_of_the_results(tmp_path
         run_study(study, out=out, workers=1)
 
 
+def test_a_study_runs_some_methods_now_and_the_rest_later(tmp_path, capsys):
+    """`--methods A` runs only A's cells; the run without it resumes and runs the rest,
+    and the results are those of one run with every method."""
+    from swarmrt.runtime.cli import main
+
+    study = tmp_path / "s.toml"
+    study.write_text("[study]\nmethods = ['A', 'B']\nenvs = ['A']\nepisodes = 2\nsteps = 30\n"
+                     "[study.grid]\nloss = [0.0, 0.5]\n")
+    part, whole = tmp_path / "part", tmp_path / "whole"
+    assert run_study(study, out=part, workers=1, only_methods=["A"])["executed"] == 4
+    assert {r["method"] for r in load_results(part).runs} == {"A"}
+    assert run_study(study, out=part, workers=1)["executed"] == 4
+    assert run_study(study, out=whole, workers=1)["executed"] == 8
+    runs = {(r["condition"], r["method"], r["seed"]): r["result"]
+            for r in load_results(whole).runs}
+    assert {(r["condition"], r["method"], r["seed"]): r["result"]
+            for r in load_results(part).runs} == runs
+    assert main(["study", str(study), "--out", str(part), "--methods", "A,C"]) == 2
+    assert "--methods A,C: each must be one of the study's methods (A, B)" in \
+        capsys.readouterr().err
+
+
 def test_the_findings_say_up_to_where_branch_merge_is_ahead():
     from swarmrt.runtime.lab.report import Comparison, _where_it_breaks
 

@@ -186,7 +186,8 @@ def cmd_study(args: argparse.Namespace) -> int:
     from swarmrt.runtime.lab.study import estimate_sweep, load_study, run_study
 
     if args.estimate:
-        study = load_study(args.config, episodes=args.episodes, steps=args.steps, out=args.out)
+        study = load_study(args.config, episodes=args.episodes, steps=args.steps, out=args.out,
+                           only_methods=args.methods)
         workers = args.workers or 2
         print(f"timing one batch of each cost class of {study.source} ...", file=sys.stderr)
         estimate = estimate_sweep(study, workers, args.fraction)
@@ -197,7 +198,7 @@ def cmd_study(args: argparse.Namespace) -> int:
               f"{estimate['timing_seconds']:.0f} s)", file=sys.stderr)
         return 0
     summary = run_study(args.config, args.out, workers=args.workers, episodes=args.episodes,
-                        steps=args.steps)
+                        steps=args.steps, only_methods=args.methods)
     if args.report is not None:
         from swarmrt.runtime.lab.report import write_report
 
@@ -274,6 +275,9 @@ def add_commands(sub) -> None:
                                      "radio loss, delay, bursts, partitions; resumable")
     p.add_argument("config", type=Path, help="study config, e.g. experiments/comm.toml")
     p.add_argument("--out", type=Path, help="output dir (default: the config's [study] out)")
+    p.add_argument("--methods", type=lambda text: [m for m in text.split(",") if m],
+                   help="run only these of the study's methods now, e.g. A,B (a later run "
+                        "without it resumes and runs the rest)")
     p.add_argument("--workers", type=int, help="worker processes (default: all cores)")
     p.add_argument("--episodes", type=int, help="override episodes per cell")
     p.add_argument("--steps", type=int, help="override the episode length")

@@ -324,8 +324,10 @@ def _env_label(spec: str) -> str:
 
 
 def study_from_dict(data: dict[str, Any], source: Path, episodes: int | None = None,
-                    steps: int | None = None, out: Path | None = None) -> Study:
-    """Validate TOML-shaped study data; keyword arguments override the file."""
+                    steps: int | None = None, out: Path | None = None,
+                    only_methods: list[str] | None = None) -> Study:
+    """Validate TOML-shaped study data; keyword arguments override the file (``only_methods``:
+    run only these of the file's methods now; a later run with all of them resumes)."""
     study = data.get("study")
     if not isinstance(study, dict):
         raise StudyError("missing [study] table (methods, envs, episodes, grid, ...)")
@@ -338,6 +340,12 @@ def study_from_dict(data: dict[str, Any], source: Path, episodes: int | None = N
             raise StudyError(f"[study] {key} is required")
     agents = tuple(m for m in METHODS if m not in REFERENCES)
     methods = _names("[study] methods", study["methods"], agents)
+    if only_methods is not None:
+        extra = [m for m in only_methods if m not in methods]
+        if extra or not only_methods:
+            raise StudyError(f"--methods {','.join(only_methods)}: each must be one of the "
+                             f"study's methods ({', '.join(methods)})")
+        methods = tuple(m for m in methods if m in only_methods)
     references = _names("[study] references", study.get("references", []), REFERENCES,
                         empty=True)
     envs = tuple(_env_label(e) for e in _names("[study] envs", study["envs"]))
@@ -376,12 +384,13 @@ def study_from_dict(data: dict[str, Any], source: Path, episodes: int | None = N
 
 
 def load_study(path: str | Path, episodes: int | None = None, steps: int | None = None,
-               out: Path | None = None) -> Study:
+               out: Path | None = None, only_methods: list[str] | None = None) -> Study:
     """Read and validate a study config (errors name the file and the key)."""
     p = Path(path)
     data = read_toml(p, "study config", StudyError)
     try:
-        return study_from_dict(data, p, episodes=episodes, steps=steps, out=out)
+        return study_from_dict(data, p, episodes=episodes, steps=steps, out=out,
+                               only_methods=only_methods)
     except (ConfigError, RuleError) as err:
         raise StudyError(f"{p}: {err}") from None
 
@@ -501,20 +510,16 @@ DYNAMICS = ("swarmrt.sim", "swarmrt.agents", "swarmrt.runtime.episode",
 """The code a run's trajectory depends on (the world, the agents, the runners, the radio)."""
 
 
-def code_fingerprint(policy: Path | None = None) -> str:
-    """A hash of the source of :data:`DYNAMICS` (and of Method C's ``policy`` file, if the
-    study runs C): runs made by other code do not compare with these (a changed kernel or a
-    retrained policy changes every trajectory while every config stays the same)."""
+def code_fingerprint() -> str:
+    """A hash of the source of :data:`DYNAMICS`: runs made by other code do not compare with
+    these (a changed kernel changes every trajectory while every config stays the same). A
+    retrained Method C policy is caught per cell instead: a C cell's config hash includes the
+    policy file's content (:func:`~swarmrt.runtime.lab.experiment.hashed_config`), so the A
+    and B cells of a study stay valid when only the policy changes."""
     import hashlib
     import importlib.util
 
     digest = hashlib.sha256()
-    if policy is not None:
-        try:
-            digest.update(policy.read_bytes())
-        except OSError as err:
-            raise StudyError(f"Method C's policy {policy}: {err.strerror}; train one "
-                             f"(`swarmrt train`) or set [policy] file") from None
     for name in DYNAMICS:
         spec = importlib.util.find_spec(name)
         if spec is None or spec.origin is None:
@@ -533,12 +538,7 @@ def _manifest(study: Study, hashes: dict[str, tuple[str, dict[str, Any]]]) -> No
     there), then record the study and the union of the cells."""
     path = study.out / "study.json"
     old: dict[str, Any] = {}
-    policy = None
-    if "C" in study.methods:
-        from swarmrt.agents.policy import policy_path
-
-        policy = policy_path(from_dict(study.sections))
-    code = code_fingerprint(policy)
+    code = code_fingerprint()
     if path.exists():
         try:
             doc = json.loads(path.read_text())
@@ -547,16 +547,18 @@ def _manifest(study: Study, hashes: dict[str, tuple[str, dict[str, Any]]]) -> No
             raise StudyError(f"{path} is not a study manifest; use another --out directory, "
                              f"or delete {study.out}") from None
         if old and doc.get("code") != code:
-            raise StudyError(f"{study.out} holds runs made by other code or another "
-                             f"Method C policy (dynamics "
+            raise StudyError(f"{study.out} holds runs made by other code (dynamics "
                              f"{doc.get('code', 'unrecorded')}, this swarmrt's {code}): they "
                              f"would not compare. Use another --out directory, or delete "
                              f"{study.out} to start over")
-    for label, (h, _) in hashes.items():
+    for label, (h, config) in hashes.items():
         if label in old and old[label]["hash"] != h:
-            raise StudyError(f"{study.out} already holds runs of {label} made with a "
-                             f"different config. Use another --out directory, or delete "
-                             f"{study.out} to start over")
+            what = ("another Method C policy (its file's content differs)"
+                    if old[label]["config"].get("policy_sha256") != config.get("policy_sha256")
+                    else "a different config")
+            raise StudyError(f"{study.out} already holds runs of {label} made with {what}. "
+                             f"Use another --out directory, or delete {study.out} to start "
+                             f"over")
     cells = {**old, **{label: {"hash": h, "config": c} for label, (h, c) in hashes.items()}}
     doc = {"study": describe(study), "code": code, "cells": cells}
     write_atomic(path, json.dumps(doc, indent=1, sort_keys=True) + "\n")
@@ -614,9 +616,11 @@ def plan_study(study: Study, workers: int) -> tuple[list[StudyTask], int]:
 
 def run_study(config_path: str | Path, out: Path | None = None, workers: int | None = None,
               episodes: int | None = None, steps: int | None = None,
-              progress_stream=None) -> dict[str, Any]:
-    """Run (or resume) a study; returns ``{"out", "executed", "skipped", "wall_seconds"}``."""
-    study = load_study(config_path, episodes=episodes, steps=steps, out=out)
+              progress_stream=None, only_methods: list[str] | None = None) -> dict[str, Any]:
+    """Run (or resume) a study; returns ``{"out", "executed", "skipped", "wall_seconds"}``.
+    ``only_methods``: run the cells of these methods only (the rest on a later run)."""
+    study = load_study(config_path, episodes=episodes, steps=steps, out=out,
+                       only_methods=only_methods)
     workers = workers if workers is not None else (os.cpu_count() or 1)
     if workers < 1:
         raise StudyError(f"--workers must be at least 1, got {workers}")
