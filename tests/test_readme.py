@@ -1,7 +1,8 @@
 """Every command the README shows is a valid command of this project.
 
-The commands themselves run in their own tests (test_cli_run, test_distributed,
-test_experiment, test_docker, ...); this test keeps the README from drifting: each
+The commands themselves run in their own tests, each named in
+test_documented_commands.RUN_BY (which fails for a documented command no test runs); this test
+keeps the README from drifting: each
 ``swarmrt ...`` line must parse with the real argument parser, each ``make X`` must be a
 Makefile target, and each linked document must exist.
 """
