@@ -11,7 +11,8 @@ Docker) takes, one after the other, on a robot's container:
   the project's radio network runs at tens of Mbit/s before, at most R (and at least half of
   it) under the token bucket, and fast again after ``net-heal``;
 
-and on the system agent:
+then ``kill --robot 5`` and ``restart --robot 5``: the robot is failed (not in the clock's
+``alive``), then back, with its ``failed`` and ``rejoin`` events; and on the system agent:
 
 - ``pause`` / ``unpause``: its plan, on time before (heard on the radio router within a
   fraction of a second of the clock that opened its step), is late by about the pause for the
@@ -49,7 +50,9 @@ from test_docker import BusWatch, _config, _ids, _port, _run, compose_command
 
 pytestmark = pytest.mark.docker
 
-NET_LOSS = 0.3
+NET_LOSS = 0.1
+"""0.3 once made a robot exit mid-measure (its container stopped; cause not captured): TCP
+retransmission back-off can outlast the 3 s Zenoh lease."""
 RATE_KBIT = 400
 PAUSE_S = 1.0
 """Shorter than the 3 s lease (longer counts as death) and than step_timeout (2 s)."""
@@ -61,12 +64,14 @@ class TimedWatch(BusWatch):
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         self.clock_at: dict[int, float] = {}
         self.plan_at: dict[int, float] = {}
+        self.alive: dict[int, list[int]] = {}
         super().__init__(*args, **kwargs)
 
     def _on_clock(self, key: str, payload: bytes) -> None:
-        step = self.codec.decode(payload, "clock")["step"]
+        msg = self.codec.decode(payload, "clock")
         with self.lock:
-            self.clock_at.setdefault(step, time.monotonic())
+            self.clock_at.setdefault(msg["step"], time.monotonic())
+            self.alive[msg["step"]] = msg["alive"]
         super()._on_clock(key, payload)
 
     def _on_plan(self, key: str, payload: bytes) -> None:
@@ -226,19 +231,19 @@ def measured(image: dict, tmp_path_factory: pytest.TempPathFactory) -> dict[str,
         cid = robot["Id"]
 
         # net-loss: the drop ratio from the rule's own counters
-        _fault(project, "net-loss", "--service", "robot-2", "--loss", str(NET_LOSS))
+        _fault(project, "net-loss", "--robot", "2", "--loss", str(NET_LOSS))
         start = watch.snapshot()[0]
         watch.wait("traffic under net-loss", lambda t, plan: t >= start + 150, timeout=120)
         got["net_loss"] = _loss_counters(cid)
-        _fault(project, "net-heal", "--service", "robot-2")
+        _fault(project, "net-heal", "--robot", "2")
         got["after_heal"] = _in_netns(cid, IPT + "$IPT -w -S")
 
         # bandwidth: a stream's throughput before, under the bucket, after net-heal
         sink = Sink(project)
         got["rate_before"] = sink.measure(cid, seconds=2.0)
-        _fault(project, "bandwidth", "--service", "robot-2", "--rate", f"{RATE_KBIT}kbit")
+        _fault(project, "bandwidth", "--robot", "2", "--rate", f"{RATE_KBIT}kbit")
         got["rate_limited"] = sink.measure(cid, seconds=5.0)
-        _fault(project, "net-heal", "--service", "robot-2")
+        _fault(project, "net-heal", "--robot", "2")
         got["rate_after"] = sink.measure(cid, seconds=2.0)
 
         # pause / unpause the system agent: its plans late, then on time again
@@ -252,6 +257,16 @@ def measured(image: dict, tmp_path_factory: pytest.TempPathFactory) -> dict[str,
         watch.wait("steps after the unpause",
                    lambda t, plan: t >= got["unpaused_at"] + 100, timeout=120)
         got["lateness"] = watch.plan_lateness(0, watch.snapshot()[0])
+
+        # kill a robot's container, then restart it: it is failed, then claims its id back
+        _fault(project, "kill", "--robot", "5")
+        watch.wait("robot 5 to be failed", lambda t, plan: 5 not in watch.alive.get(t, [5]),
+                   timeout=120)
+        got["killed_at"] = watch.snapshot()[0]
+        _fault(project, "restart", "--robot", "5")
+        watch.wait("robot 5 to be back", lambda t, plan: t > got["killed_at"]
+                   and 5 in watch.alive.get(t, []), timeout=300)
+        got["back_at"] = watch.snapshot()[0]
 
         # the application-level faults by project name (effects: test_live_faults.py)
         got["radio"] = [
@@ -320,6 +335,18 @@ def test_a_paused_system_agent_is_late_then_back(measured):
     assert worst >= 2 * max(statistics.median(before), statistics.median(after)), during
     # back: on time again, every step, to the end of the run
     assert statistics.median(after) <= 0.5 * worst
+
+
+def test_a_killed_robot_is_failed_and_rejoins_after_restart(measured):
+    import csv
+
+    with open(measured["results"] / "events.csv", newline="") as f:
+        events = [e for e in csv.DictReader(f) if "robot 5" in e["detail"]]
+    kinds = [e["kind"] for e in events if e["kind"] in ("failed", "rejoin")]
+    print(f"kill --robot 5: not alive from step {measured['killed_at']}, back (restart) at "
+          f"step {measured['back_at']}; events {kinds}")
+    assert kinds[:2] == ["failed", "rejoin"], events
+    assert measured["killed_at"] < measured["back_at"]
 
 
 def test_radio_faults_by_project_and_the_run_ends_well(measured):

@@ -210,6 +210,8 @@ RUN_BY: dict[str, str] = {
         f"{_FAULTS}::test_a_paused_system_agent_is_late_then_back",
     "swarmrt fault -p main unpause --service system-agent":
         f"{_FAULTS}::test_a_paused_system_agent_is_late_then_back",
+    "swarmrt fault -p main kill --robot 5 && swarmrt fault -p main restart --robot 5":
+        f"{_FAULTS}::test_a_killed_robot_is_failed_and_rejoins_after_restart",
     "swarmrt fault -p main kill --service swarm-agent-0":
         f"{_DOCKER}::test_standby_takes_over_the_killed_agents_swarm",
     "swarmrt fault -p main restart --service swarm-agent-0":
@@ -220,8 +222,6 @@ NOT_RUN: dict[str, str] = {
         "needs a viewer listening on the host's 0.0.0.0:9876, which the machine's other users "
         "share; the connect path itself is test_rerun_connect_from_the_cli_streams_every_frame_"
         "to_the_viewer",
-    "swarmrt fault -p main kill --robot 5 && swarmrt fault -p main restart --robot 5":
-        "no test kills and restarts a robot container (a swarm agent's kill/restart is tested)",
 }
 """Documented commands no test runs, and why (each one a gap the report names)."""
 
@@ -242,6 +242,26 @@ def test_every_documented_command_is_run_by_a_test() -> None:
     assert not stale, f"RUN_BY / NOT_RUN entries no document shows: {stale}"
     missing = sorted({t for t in RUN_BY.values() if not _defined(t)})
     assert not missing, f"RUN_BY names tests that do not exist: {missing}"
+    unrelated = {c: t for c, t in RUN_BY.items() if not _mentions(t, c)}
+    assert not unrelated, f"tests whose file never names the command's words: {unrelated}"
+
+
+def _words(command: str) -> list[str]:
+    """The words a test of a ``swarmrt`` command must name: its sub-command and, for
+    ``fault``, its action (``swarmrt fault -p main loss ...`` -> fault, loss)."""
+    argv = shlex.split(command.split(" && ")[0]) if "..." not in command else command.split()
+    if argv[0] != "swarmrt" or len(argv) < 2:
+        return []
+    words = [argv[1]]
+    rest = [a for a in argv[2:] if not a.startswith("-") and a != "main"]
+    if argv[1] == "fault" and rest and rest[0] != "...":
+        words.append(rest[0])
+    return words
+
+
+def _mentions(node_id: str, command: str) -> bool:
+    text = (ROOT / node_id.partition("::")[0]).read_text()
+    return all(re.search(rf"[\"'\s]{re.escape(w)}[\"'\s]", text) for w in _words(command))
 
 
 def test_the_extraction_finds_fenced_and_inline_commands() -> None:
@@ -250,6 +270,9 @@ def test_the_extraction_finds_fenced_and_inline_commands() -> None:
             "`--rerun web`.\n")
     assert fenced_commands(text) == ["swarmrt fault show", "make run"]
     assert inline_commands(text) == ["swarmrt maps --out DIR", "--rerun web"]
+    assert _words("swarmrt fault -p main net-loss --robot 3 --loss 0.3") == ["fault", "net-loss"]
+    assert not _mentions("tests/test_maps.py::x", "swarmrt calibrate --episodes 256")
+    assert _mentions("tests/test_experiment.py::x", "swarmrt calibrate --episodes 256")
 
 
 def _recipe(target: str) -> list[str]:

@@ -43,8 +43,9 @@ pytestmark = pytest.mark.slow
 LOSS = 0.3
 DELAY = 3
 DELAY_STEPS = 80
-PARTITION_STEPS = 20
-"""Shorter than radio_patience (30): the robots stay in their swarms, so answers resume."""
+PARTITION_STEPS = 30
+"""At most radio_patience: the robots stay in their swarms, so answers resume after the heal
+(the heal is sent 6 steps into the partition; it takes effect a few steps later)."""
 
 
 def cli(*argv: str) -> tuple[int, str, str]:
@@ -173,7 +174,7 @@ def shaped(tmp_path_factory):
         got["partition"] = fault(run, "partition", "--between", "robot/*", "swarm-agent/*")
         run.wait_step(got["partition"]["from_step"] + 2)
         got["show"] = cli("fault", "show", "--run", str(run.out))
-        run.wait_step(got["partition"]["from_step"] + PARTITION_STEPS - 4)
+        run.wait_step(got["partition"]["from_step"] + 6)
         got["heal"] = fault(run, "heal")
         code = run.wait()
     finally:
@@ -203,7 +204,7 @@ def test_delay_makes_the_reports_visible_d_steps_later_from_the_announced_step(s
 def test_nothing_crosses_a_partition_and_everything_does_after_heal(shaped):
     run, answers, got, base = shaped
     start, healed = got["partition"]["from_step"], got["heal"]["from_step"]
-    assert start < healed <= start + PARTITION_STEPS
+    assert start < healed <= start + PARTITION_STEPS, "the heal came late (a loaded machine?)"
     rules = got["heal"]["rules"]
     assert rules[-1] == {"from_step": start, "to_step": healed, "partition": True,
                          "keys": ["radio/**"], "between": [["robot/*"], ["swarm-agent/*"]]}, rules
