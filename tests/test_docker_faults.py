@@ -46,13 +46,16 @@ from typing import Any
 
 import pytest
 from conftest import IMAGE, ROOT, log_tracebacks, skip_or_fail
-from test_docker import BusWatch, _config, _ids, _port, _run, compose_command
+from test_docker import BusWatch, _ids, _port, _run, compose_command
 
 pytestmark = pytest.mark.docker
 
 NET_LOSS = 0.1
 """0.3 once made a robot exit mid-measure (its container stopped; cause not captured): TCP
 retransmission back-off can outlast the 3 s Zenoh lease."""
+STEPS = 30000
+"""More than the scenario needs at any step rate (it takes wall time: helper containers); the
+sim is stopped once it is done (SIGTERM: a partial result, every other role exits 0)."""
 RATE_KBIT = 400
 PAUSE_S = 1.0
 """Shorter than the 3 s lease (longer counts as death) and than step_timeout (2 s)."""
@@ -195,6 +198,15 @@ class Sink:
         _run(["docker", "rm", "-f", self.name], check=False)
 
 
+def _config(tmp: Path) -> Path:
+    text, n = re.subn(r"(?m)^steps = \d+$", f"steps = {STEPS}",
+                      (ROOT / "deploy" / "compose.toml").read_text())
+    assert n == 1, "deploy/compose.toml has no `steps = N` line in [run]"
+    path = tmp / "run.toml"
+    path.write_text(text)
+    return path
+
+
 def _up(compose: list[str], project: str, env: dict[str, str], log: Path) -> subprocess.Popen:
     with open(log, "w") as f:
         return subprocess.Popen([*compose, "-p", project, "up", "--no-color"], cwd=ROOT, env=env,
@@ -276,6 +288,8 @@ def measured(image: dict, tmp_path_factory: pytest.TempPathFactory) -> dict[str,
                  "robot/*", "--to", "system"],
                 ["partition", "--between", "robot/3", "system"],
                 ["show"], ["heal"])]
+        got["stopped_at"] = watch.snapshot()[0]
+        _run(["docker", "stop", "-t", "60", _container(project, "sim")["Id"]], timeout=120)
         got["up"] = up.wait(timeout=600)
         got["exit_codes"] = {
             d["Config"]["Labels"]["com.docker.compose.service"]: d["State"]["ExitCode"]
@@ -357,9 +371,12 @@ def test_radio_faults_by_project_and_the_run_ends_well(measured):
         "system" in radio[3], radio[3]
     assert "heal accepted" in radio[4] and "every live rule ends at step" in radio[4]
     assert measured["up"] == 0, measured["log"]
-    assert set(measured["exit_codes"].values()) == {0}, measured["exit_codes"]
+    # the sim, stopped (SIGTERM) once the scenario was done, says so with 143; the rest end
+    codes = measured["exit_codes"]
+    assert codes.pop("sim") == 143 and set(codes.values()) == {0}, measured["exit_codes"]
     result = json.loads((measured["results"] / "result.json").read_text())
-    assert result["partial"] is False and result["failed_robots"] == []
+    assert result["partial"] is True and measured["stopped_at"] <= result["steps"] < STEPS
+    assert result["failed_robots"] == [], result["failed_robots"]  # robot 5 rejoined
     assert log_tracebacks(measured["log"].read_text(errors="replace")) == []
     assert measured["leftovers"] == {"container": [], "network": [], "volume": []}
 
