@@ -424,7 +424,11 @@ def test_rerun_spawn_from_the_cli(tmp_path: Path) -> None:
     viewer cannot open a window: the run says so in one line, and completes with its outputs."""
     from swarmrt.runtime.telemetry.sink import rerun_command
 
-    assert Path(rerun_command()[0]).exists()
+    try:
+        viewer = Path(rerun_command()[0])
+    except FileNotFoundError as err:
+        pytest.skip(f"no rerun viewer binary to spawn: {err}")
+    assert viewer.exists(), viewer
     proc = _run_cli(tmp_path, "--rerun", "spawn", steps=30)
     assert proc.returncode == 0, proc.stderr
     assert (tmp_path / "out" / "result.json").exists()
