@@ -141,13 +141,16 @@ def randoms(rng: random.Random, msg_type: str, count: int) -> list[bytes]:
 # -- the fuzzed run --------------------------------------------------------------------------
 
 
-def receivers_of(family: str) -> list[str]:
-    """The roles (result.json names) that subscribe to a key family."""
+def receivers_of(family: str, serving: set[int]) -> list[str]:
+    """The roles (result.json names) that subscribe to a key family while the garbage goes
+    out; ``serving``: the pool agents that served a swarm all that time (an agent that serves
+    none hears the reports only around decision steps: runtime/roles/swarm_agent.py)."""
     robots = [f"robot/{i}" for i in range(N)]
     agents = [f"swarm-agent/{k}" for k in range(POOL)]
     return {"obs": robots, "swarm_cmd": robots, "plan": [*robots, *agents, "sim"],
             "clock": [*robots, *agents, "system", "telemetry"],
-            "report": [*agents, "system"], "swarm_stats": ["system"],
+            "report": [*(f"swarm-agent/{k}" for k in sorted(serving)), "system"],
+            "swarm_stats": ["system"],
             "cmd": ["sim"], "join": ["sim"], "done": ["sim"], "role_stats": ["sim"],
             "fault": ["sim"], "net": ["sim"], "frame": ["telemetry"],
             "event": ["telemetry"]}[family]
@@ -231,8 +234,10 @@ def fuzzed(tmp_path_factory):
     cfg = small_config(steps=STEPS, robots=N)
     assert cfg["system"]["swarm_agents"] + 1 == POOL
     run = Run(cfg, base / "run", "--rerun", "save")
+    heard: list[bytes] = []  # the plans on the bus: the system agent's, and the garbage
     try:
         run.connect()
+        run.bus.subscribe(run.keys.plan(), lambda _key, payload: heard.append(payload))
         now = run.wait_step(30)
         sent = garbage(run.keys, now, random.Random(1))
         started = time.monotonic()
@@ -244,11 +249,17 @@ def fuzzed(tmp_path_factory):
     finally:
         run.stop()
     ref = run_inproc(cfg, base / "inproc")
-    return run, code, sent, ref, base, (now, at_end, took)
+    forged = {payload for family, _, _, payload in sent if family == "plan"}
+    plans = [codec.decode(p, "plan") for p in heard if p not in forged]
+    during = [p for p in plans if now - 1 <= p["step"] <= at_end + 1]
+    assert during, f"no plan heard between steps {now} and {at_end}"
+    serving = set.intersection(*({e["agent"] for e in p["swarms"]} for p in during))
+    assert serving, "no pool agent served a swarm all the time the garbage went out"
+    return run, code, sent, ref, base, (now, at_end, took, serving)
 
 
 def test_fuzzed_run_completes_and_nothing_crashed(fuzzed):
-    run, code, sent, _, _, (now, at_end, took) = fuzzed
+    run, code, sent, _, _, (now, at_end, took, _) = fuzzed
     assert code == 0, run.stderr.read_text()
     assert at_end < STEPS - 1, f"the garbage ({len(sent)} messages, {took:.1f} s) was sent " \
         f"after the run ended (steps {now}..{at_end})"
@@ -269,19 +280,19 @@ def test_garbage_does_not_change_the_trajectory(fuzzed):
     assert run.result()["final_exploration_rate"] == ref["final_exploration_rate"]
 
 
-def _expected(sent) -> dict[str, set[str]]:
+def _expected(sent, serving: set[int]) -> dict[str, set[str]]:
     want: dict[str, set[str]] = defaultdict(set)
     for family, _key, kind, _payload in sent:
         if kind:
-            for role in receivers_of(family):
+            for role in receivers_of(family, serving):
                 want[role].add(kind)
     return want
 
 
 def test_every_role_counts_every_kind_it_was_sent(fuzzed):
-    run, _, sent, _, _, _ = fuzzed
+    run, _, sent, _, _, (*_, serving) = fuzzed
     rejected = run.result()["rejected"]
-    want = _expected(sent)
+    want = _expected(sent, serving)
     for role, kinds in sorted(want.items()):
         if role == "telemetry":
             continue  # the bridge sends no counters; its log is checked below
@@ -298,11 +309,11 @@ def _log_name(role: str) -> str:
 
 
 def test_each_rejection_kind_is_logged_once_per_role(fuzzed):
-    run, _, sent, _, _, _ = fuzzed
+    run, _, sent, _, _, (*_, serving) = fuzzed
     rejected = dict(run.result()["rejected"])
     tele = set(re.findall(r"further '(\w+)' rejections by telemetry",
                           run.log("telemetry")))
-    assert _expected(sent)["telemetry"] <= tele, tele
+    assert _expected(sent, serving)["telemetry"] <= tele, tele
     for role, kinds in rejected.items():
         log = run.log(_log_name(role))
         for kind, count in kinds.items():

@@ -99,14 +99,25 @@ class Observer:
         self.lock = threading.Lock()
         self.payloads: set[bytes] = set()
         self.clocks: dict[int, set[bytes]] = defaultdict(set)
+        self.plans: list[dict] = []
+        """Every plan heard (only the system agent may publish one)."""
+        self.clock_key, self.plan_key = run.keys.clock(), run.keys.plan()
         run.bus.subscribe(run.keys.everything(), self.on)
-        self.clock_key = run.keys.clock()
 
     def on(self, key: str, payload: bytes) -> None:
         with self.lock:
             self.payloads.add(payload)
             if key == self.clock_key:
                 self.clocks[codec.decode(payload, "clock")["step"]].add(payload)
+            elif key == self.plan_key:
+                self.plans.append(codec.decode(payload, "plan"))
+
+    def serving(self, first: int, last: int) -> set[int]:
+        """The pool agents that served a swarm in every plan stamped first .. last."""
+        with self.lock:
+            during = [p for p in self.plans if first <= p["step"] <= last]
+        assert during, f"no plan heard between steps {first} and {last}"
+        return set.intersection(*({e["agent"] for e in p["swarms"]} for p in during))
 
 
 @pytest.fixture(scope="module")
@@ -178,21 +189,31 @@ def test_no_forgery_reached_anyone_and_every_step_had_one_clock(rogue_run):
 
 
 def test_only_what_the_rogue_may_publish_was_counted_and_robots_heard_nothing(rogue_run):
-    run, _, sent, _, _, _, _, _ = rogue_run
+    run, _, sent, _, observer, _, _, (now, at_end) = rogue_run
     rogue = identity(ROGUE)
+    serving = observer.serving(now - 1, at_end + 1)
+    assert serving, "no pool agent served a swarm all the time the garbage went out"
     want: dict[str, set[str]] = defaultdict(set)
+    reports: set[str] = set()  # what went to robot 1's report key
     reached = set()
     for family, key, kind, _payload in sent:
         if may_publish(rogue, run.keys.run_id, key):
             reached.add(family)
             if kind:
-                for role in receivers_of(family):
+                for role in receivers_of(family, serving):
                     want[role].add(kind)
+                if family == "report":
+                    reports.add(kind)
     assert reached == {"cmd", "report", "join", "role_stats"}
     rejected = run.result()["rejected"]
+    idle = {f"swarm-agent/{k}" for k in range(POOL)} - {f"swarm-agent/{k}" for k in serving}
     for role, got in rejected.items():
         counted = {k for k, n in got.items() if n > 0}
         assert counted <= set(codec.KINDS)
+        if role in idle:
+            # an agent serving no swarm hears the reports only around decision steps
+            assert counted <= reports, (role, sorted(reports), got)
+            continue
         # exactly: every kind sent on robot 1's own keys, and nothing from anywhere else
         assert counted == want.get(role, set()), (role, sorted(want.get(role, set())), got)
     for i in range(N):

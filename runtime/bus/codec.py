@@ -504,6 +504,13 @@ def _struct_to_dict(fields: tuple[Field, ...]) -> Callable[[Any], dict]:
     return to_dict
 
 
+def _has_free(fields: tuple[Field, ...]) -> bool:
+    """Whether any field, at any depth, is a free map (which needs the extra check)."""
+    return any(f.kind == "free" or _has_free(f.fields) or (f.item is not None and
+                                                           _has_free((f.item,)))
+               for f in fields)
+
+
 def _converter(f: Field) -> Convert:
     if f.kind == "tuple":
         return list
@@ -552,6 +559,7 @@ class Typed:
         self.struct = _struct(schema.name, schema.fields, head)
         self.decoder = msgspec.msgpack.Decoder(self.struct)
         self.to_dict = _struct_to_dict(schema.fields)
+        self.free = _has_free(schema.fields)
 
     def decode(self, payload: bytes) -> dict[str, Any]:
         """The checked plain map of a valid message of this type; raises on anything else."""
@@ -560,10 +568,15 @@ class Typed:
     def encode(self, message: dict[str, Any]) -> bytes:
         """The bytes of a valid message of this type, checked in C; raises on anything else.
 
-        Packed twice: the first packing is only checked (numpy values become plain ones, ints
-        in float fields become floats), and the checked Struct is what goes on the wire."""
-        checked = self.decoder.decode(_ENCODER.encode(message))
-        self.to_dict(checked)  # the free maps' extra check
+        The map is converted to the checked Struct in C (ints in float fields become floats),
+        and the Struct is what goes on the wire. Numpy values, which the conversion refuses,
+        are packed once and the packing checked instead."""
+        try:
+            checked = msgspec.convert(message, self.struct)
+        except msgspec.ValidationError:
+            checked = self.decoder.decode(_ENCODER.encode(message))
+        if self.free:
+            self.to_dict(checked)  # the free maps' extra check
         return _ENCODER.encode(checked)
 
 

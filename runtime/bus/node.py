@@ -172,6 +172,7 @@ class Node:
         self.model = ImpairmentModel.from_config(cfg.run.seed, cfg.impairment)
         self.links = LinkStats()
         self.suspect: set[str] = set()
+        self.heard_since: dict[str, int] = {}
         self.views: dict[str, View] = {}
         self.applied_faults: set[str] = set()
         self.sim_gone = False
@@ -204,11 +205,12 @@ class Node:
 
     # -- the one receive path -------------------------------------------------------------
 
-    def on(self, key_expr: str, handler: Callable[[str, bytes], None], bus=None) -> None:
+    def on(self, key_expr: str, handler: Callable[[str, bytes], None], bus=None):
         """Call ``handler(key, payload)`` on this node's thread for each message on
-        ``key_expr`` (on ``bus``, default: the session the key travels on)."""
+        ``key_expr`` (on ``bus``, default: the session the key travels on); returns the
+        subscription (close it to stop)."""
         put = self.inbox.put
-        (bus or self.bus_for(key_expr)).subscribe(
+        return (bus or self.bus_for(key_expr)).subscribe(
             key_expr, lambda key, payload: put((handler, key, payload)))
 
     def watch_alive(self, bus, key_expr: str, on_change: Callable[[str, bool], None]) -> None:
@@ -294,9 +296,15 @@ class Node:
             raise ValueError(f"{self.name} has no radio link for {key}")
         return bus
 
-    def subscribe(self, key_expr: str, msg_type: str, check: Check | None = None) -> None:
-        """Subscribe ``key_expr`` with boundary validation into the mailbox."""
-        self.on(key_expr, self.mail.handler(msg_type, check))
+    def subscribe(self, key_expr: str, msg_type: str, check: Check | None = None):
+        """Subscribe ``key_expr`` with boundary validation into the mailbox; returns the
+        subscription."""
+        return self.on(key_expr, self.mail.handler(msg_type, check))
+
+    def heard_from(self, key: str, stamp: int) -> None:
+        """Say that copies of ``key`` stamped before ``stamp`` may have gone by unheard (its
+        subscription came late): :meth:`see` counts such a copy lost instead of waiting."""
+        self.heard_since[key] = stamp
 
     def subscribe_all(self, key_expr: str, handler) -> None:
         """Subscribe a raw handler on every session (the sim hears agents on the radio)."""
@@ -405,7 +413,8 @@ class Node:
             self.count(receiver, key)
         pending = view.pending(key, t, self.published, self.mail.has)
         if pending is not None:
-            timeout = 0.0 if key in self.suspect else self.cfg.runtime.step_timeout
+            unheard = key in self.suspect or pending < self.heard_since.get(key, pending)
+            timeout = 0.0 if unheard else self.cfg.runtime.step_timeout
             if self.wait(lambda: self.mail.has(key, pending) or self.sim_gone, timeout):
                 if self.sim_gone and not self.mail.has(key, pending):
                     raise SimGone(f"{self.name}: the simulator is gone (its liveliness "
@@ -414,8 +423,11 @@ class Node:
             else:
                 self.note_late(key, pending)
                 if key not in self.suspect:
-                    log.warning("%s: %s stamped %d did not arrive within %.1f s; counted lost",
-                                self.name, key, pending, timeout)
+                    why = "went by before its subscription was in place" \
+                        if pending < self.heard_since.get(key, pending) else \
+                        f"did not arrive within {timeout:.1f} s"
+                    log.warning("%s: %s stamped %d %s; counted lost", self.name, key, pending,
+                                why)
                 self.suspect.add(key)
         return view.refresh(key, t, self.published, self.mail.get)
 

@@ -65,6 +65,22 @@ def _setup_logging(role: str) -> None:
 
 
 
+PROFILE_ENV = "SWARMRT_PROFILE"
+"""A directory: every role process then runs under cProfile and writes
+``<role>-<pid>.prof`` there when it ends (bench/bench_runtime.py --cprofile)."""
+
+
+def _profiler():
+    """A running cProfile.Profile when ``SWARMRT_PROFILE`` is set, else None."""
+    if not os.environ.get(PROFILE_ENV):
+        return None
+    import cProfile
+
+    profiler = cProfile.Profile()
+    profiler.enable()
+    return profiler
+
+
 def run_role(name: str, body) -> int:
     """Run a role's main and end the process right after it.
 
@@ -74,11 +90,16 @@ def run_role(name: str, body) -> int:
     """
     _setup_logging(name)
     code = 1
+    profiler = _profiler()
     try:
         code = int(body() or 0)
     except (ValueError, OSError, TimeoutError, SimGone) as err:
         log.error("%s: %s", name, err)
     finally:
+        if profiler is not None:
+            profiler.disable()
+            where = Path(os.environ[PROFILE_ENV]) / f"{name.replace('/', '-')}-{os.getpid()}.prof"
+            profiler.dump_stats(where)
         logging.shutdown()
         sys.stdout.flush()
         sys.stderr.flush()
