@@ -52,7 +52,12 @@ from bench_transport import REPORT, Pinger, measure, ping_pong  # noqa: E402
 from swarmrt.runtime.bus import codec  # noqa: E402
 from swarmrt.runtime.bus.keys import Keys  # noqa: E402
 from swarmrt.runtime.bus.node import Node  # noqa: E402
-from swarmrt.runtime.bus.transport import ZenohBus, start_router, zenoh_config  # noqa: E402
+from swarmrt.runtime.bus.transport import (  # noqa: E402
+    ZenohBus,
+    express_default,
+    start_router,
+    zenoh_config,
+)
 from swarmrt.runtime.config import load as load_config  # noqa: E402
 
 PY_SPY = Path(sys.executable).with_name("py-spy")
@@ -295,10 +300,11 @@ def _session(endpoint: str, patience: float = 30.0) -> Any:
 
 
 def _publisher(session: Any, key: str) -> Any:
-    """A publisher as ZenohBus declares one: express, reliable, blocking under congestion."""
+    """A publisher as ZenohBus declares one: reliable, blocking under congestion, express or
+    batched as SWARMRT_EXPRESS says."""
     import zenoh
 
-    return session.declare_publisher(key, express=True,
+    return session.declare_publisher(key, express=express_default(),
                                      congestion_control=zenoh.CongestionControl.BLOCK)
 
 

@@ -262,6 +262,19 @@ def _env_overrides() -> dict[str, Any]:
     return values
 
 
+EXPRESS_ENV = "SWARMRT_EXPRESS"
+"""``1``: every put leaves at once in a batch of its own (Zenoh's ``express``); ``0`` (the
+default): puts that come together share a batch (one write, one wake-up at the router)."""
+
+
+def express_default() -> bool:
+    """Whether a :class:`ZenohBus` sends each put unbatched (``SWARMRT_EXPRESS``)."""
+    value = os.environ.get(EXPRESS_ENV, "0").strip()
+    if value not in ("0", "1"):
+        raise ValueError(f"{EXPRESS_ENV}={value!r}: use 0 (batch) or 1 (express)")
+    return value == "1"
+
+
 def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
     """A ``tcp/<host>:<port>`` endpoint on a port the OS just reported free."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
@@ -312,7 +325,7 @@ class ZenohBus:
 
     def __init__(self, endpoint: str | None = None, mode: str = "client", *,
                  listen: Sequence[str] = (), connect_timeout: float = 10.0,
-                 express: bool = True, tls: TlsFiles | None = None) -> None:
+                 express: bool | None = None, tls: TlsFiles | None = None) -> None:
         if mode == "client" and not endpoint:
             raise ValueError("a zenoh client needs the router endpoint, e.g. tcp/127.0.0.1:7447")
         if mode == "peer" and not listen:
@@ -324,7 +337,7 @@ class ZenohBus:
         self.endpoint = endpoint
         self._session = _open(conf, connect_timeout, f"{mode} of {endpoint}",
                               "is the router up, and the endpoint right?", self.tls)
-        self._express = express
+        self._express = express_default() if express is None else express
         self._lock = threading.Lock()
         self._publishers: dict[str, Any] = {}
         self._entities: dict[int, Any] = {}

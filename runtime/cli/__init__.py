@@ -17,7 +17,8 @@ A traceback is left only to what is a bug.
 - :mod:`.roles`: the role processes (``sim``, ``robot``, ``swarm-agent``, ``system-agent``,
   ``router``, ``telemetry``), started by the launcher or by docker-compose;
 - :mod:`.faults`: ``fault``, the operator's live faults, and ``status``;
-- :mod:`.keys`: ``keys``, the certificates of the secure bus.
+- :mod:`.keys`: ``keys``, the certificates of the secure bus, and ``compose``, a
+  docker-compose file with one service (and certificate) per robot.
 """
 
 from __future__ import annotations
@@ -55,6 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
     roles.add_commands(sub)
     faults.add_commands(sub)
     keys.add_commands(sub)
+    keys.add_compose_command(sub)
     return parser
 
 

@@ -1,4 +1,5 @@
-"""``swarmrt keys``: the CA and the certificate of every role of a run, for the secure bus."""
+"""``swarmrt keys``: the CA and the certificate of every role of a run, for the secure bus;
+``swarmrt compose``: a docker-compose file with a service (and a certificate) per robot."""
 
 from __future__ import annotations
 
@@ -59,3 +60,39 @@ def add_commands(sub) -> None:
     p.add_argument("--keep", action="store_true",
                    help="keep what is there, issue only what is missing (with its CA)")
     p.set_defaults(func=cmd_keys)
+
+
+def cmd_compose(args: argparse.Namespace) -> int:
+    """``swarmrt compose``: the docker-compose file for the run's robots and pool."""
+    import sys
+
+    from swarmrt.runtime.ops.compose import render
+
+    robots, pool = roster_of(args)
+    try:
+        template = args.template.read_text()
+    except OSError as err:
+        raise ValueError(f"cannot read the template {args.template}: {err}") from None
+    text = render(template, robots, pool)
+    if args.out is None:
+        sys.stdout.write(text)
+        return 0
+    args.out.write_text(text)
+    print(f"{args.out}: {robots} robot services and a pool of {pool}; run it with a run config "
+          f"of [run] robots = {robots} and [system] swarm_agents = {pool - 1} "
+          f"(SWARMRT_CONFIG_FILE), so that `prepare` issues the certificates they mount",
+          file=sys.stderr)
+    return 0
+
+
+def add_compose_command(sub) -> None:
+    """Register ``swarmrt compose``."""
+    p = sub.add_parser("compose", help="docker-compose.yml for N robots and a pool of K "
+                                       "(one service and certificate each)")
+    p.add_argument("--robots", type=int, help="robots of the run")
+    p.add_argument("--pool", type=int, help="pool swarm agents ([system] swarm_agents + 1)")
+    p.add_argument("--config", type=Path, help="take robots and pool from this run config")
+    p.add_argument("--template", type=Path, default=Path("docker-compose.yml"),
+                   help="the compose file to start from (default: ./docker-compose.yml)")
+    p.add_argument("--out", type=Path, help="write here (default: standard output)")
+    p.set_defaults(func=cmd_compose)
