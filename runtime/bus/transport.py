@@ -10,7 +10,15 @@ Process rules for Zenoh (measured on these machines):
 - open sessions after ``fork`` (or start processes with the multiprocessing "spawn" method),
   and close them: a forked copy of a session, or an unclosed one, can hang the process at exit;
 - use a router and clients: a full peer mesh degrades past ~60 processes;
-- multicast scouting is off everywhere; every endpoint is explicit.
+- multicast scouting is off everywhere; every endpoint is explicit;
+- puts are batched (not ``express``) unless ``SWARMRT_EXPRESS=1``: a lockstep step's burst
+  (the sim's obs and clock, a role's messages of one step) then costs one write and one
+  wake-up at the router instead of one per message (20 robots: about 15% less CPU per step).
+
+Zenoh itself may log ``Received Data for unknown expr_id`` at ERROR while sessions start: a
+sample that names a key-expression id its receiver has not learnt yet, dropped by Zenoh. The
+bench's minimal lockstep (plain zenoh-python, none of this module) logs it too. Before step 0
+every message is repeated until answered (joins, probes), so such a drop costs nothing there.
 """
 
 from __future__ import annotations
