@@ -66,8 +66,9 @@ def _setup_logging(role: str) -> None:
 
 
 PROFILE_ENV = "SWARMRT_PROFILE"
-"""A directory: every role process then runs under cProfile and writes
-``<role>-<pid>.prof`` there when it ends (bench/bench_runtime.py --cprofile)."""
+"""A directory: every role process then runs its main thread under cProfile and writes
+``<role>-<pid>.prof`` there when it ends, e.g. ``SWARMRT_PROFILE=/tmp/prof swarmrt up ...``
+(the launcher's children inherit it); read them with ``pstats``."""
 
 
 def _profiler():
