@@ -1,8 +1,11 @@
 """The network and container faults of a compose run, measured (issue 16), and a bare
 ``docker-compose up`` with its defaults.
 
-One secure compose run (deploy/compose.toml, longer; a unique project name, ports chosen by
-Docker) takes, one after the other, on a robot's container:
+One secure compose run (deploy/compose.toml, longer, with 7 robots; a unique project name,
+ports chosen by Docker), on the compose file ``swarmrt compose --config run.toml --out
+docker-compose.7.yml`` writes for that config, as deploy/README.md's "Scale" says (so the
+generator's output for another roster than the shipped file's runs too), takes, one after the
+other, on a robot's container:
 
 - ``net-loss --loss p``: the iptables counters in the container's namespace (packets into the
   ``SWARMRT-radio`` chain from INPUT and OUTPUT, packets its DROP rule took) give the drop
@@ -198,13 +201,28 @@ class Sink:
         _run(["docker", "rm", "-f", self.name], check=False)
 
 
+ROBOTS = 7
+"""Robots of the measured run: not the shipped file's 8, so the run is on a generated file."""
+
+
 def _config(tmp: Path) -> Path:
     text, n = re.subn(r"(?m)^steps = \d+$", f"steps = {STEPS}",
                       (ROOT / "deploy" / "compose.toml").read_text())
     assert n == 1, "deploy/compose.toml has no `steps = N` line in [run]"
+    text, n = re.subn(r"(?m)^robots = \d+$", f"robots = {ROBOTS}", text)
+    assert n == 1, "deploy/compose.toml has no `robots = N` line in [run]"
     path = tmp / "run.toml"
     path.write_text(text)
     return path
+
+
+def _compose_file(config: Path, tmp: Path) -> Path:
+    """deploy/README.md's `swarmrt compose --config CONFIG --out FILE` for the config."""
+    from swarmrt.runtime.cli import main
+
+    out = tmp / f"docker-compose.{ROBOTS}.yml"
+    assert main(["compose", "--config", str(config), "--out", str(out)]) == 0
+    return out
 
 
 def _up(compose: list[str], project: str, env: dict[str, str], log: Path) -> subprocess.Popen:
@@ -222,7 +240,10 @@ def measured(image: dict, tmp_path_factory: pytest.TempPathFactory) -> dict[str,
     project = f"srtfault{uuid.uuid4().hex[:8]}"
     results, keys = tmp / "results", tmp / "keys"
     results.mkdir()
-    env = dict(os.environ, SWARMRT_RESULTS=str(results), SWARMRT_CONFIG_FILE=str(_config(tmp)),
+    config = _config(tmp)
+    # the generated file, read with the checkout as its project directory (as from the root)
+    compose = [*compose, "-f", str(_compose_file(config, tmp)), "--project-directory", str(ROOT)]
+    env = dict(os.environ, SWARMRT_RESULTS=str(results), SWARMRT_CONFIG_FILE=str(config),
                SWARMRT_BODY_PORT="0", SWARMRT_RADIO_PORT="0", SWARMRT_KEYS=str(keys))
     env.pop("COMPOSE_PROJECT_NAME", None)
     got: dict[str, Any] = {"project": project, "results": results, "log": tmp / "compose.log"}
@@ -374,7 +395,11 @@ def test_radio_faults_by_project_and_the_run_ends_well(measured):
     # the sim, stopped (SIGTERM) once the scenario was done, says so with 143; the rest end
     codes = measured["exit_codes"]
     assert codes.pop("sim") == 143 and set(codes.values()) == {0}, measured["exit_codes"]
+    # the generated file's roster ran: robot-0 .. robot-6, one container each
+    assert sorted(c for c in codes if c.startswith("robot-")) == \
+        sorted(f"robot-{i}" for i in range(ROBOTS))
     result = json.loads((measured["results"] / "result.json").read_text())
+    assert result["robots"] == ROBOTS
     assert result["partial"] is True and measured["stopped_at"] <= result["steps"] < STEPS
     assert result["failed_robots"] == [], result["failed_robots"]  # robot 5 rejoined
     assert log_tracebacks(measured["log"].read_text(errors="replace")) == []
