@@ -27,6 +27,7 @@ layout, i = 0, 1, 2), ``{level}/low`` and ``{level}/high`` (action bounds in rea
 from __future__ import annotations
 
 import functools
+import hashlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -168,6 +169,21 @@ def policy_for(cfg: RunConfig) -> Policy:
 def _load_cached(path: str, stamp: int, system: tuple[str, ...], swarm: tuple[str, ...]
                  ) -> Policy:
     return load_policy(path, system, swarm)
+
+
+def policy_identity(file: str | Path = "") -> dict[str, Any]:
+    """Which policy a Method C run used (its result.json's ``policy``): the file (empty: the
+    shipped one), its content's sha256 and what training wrote about it."""
+    path = Path(file) if file else SHIPPED
+    try:
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()
+        with np.load(path, allow_pickle=False) as data:
+            meta = json.loads(str(data["meta"])) if "meta" in data.files else {}
+    except (OSError, ValueError, KeyError) as err:
+        return {"file": str(path), "error": f"cannot be read: {err}"}
+    trained = {k: meta[k] for k in ("trained_on", "episodes", "env_steps", "seconds")
+               if k in meta}
+    return {"file": str(path), "shipped": path == SHIPPED, "sha256": digest, **trained}
 
 
 def save_policy(path: str | Path, actors: dict[str, dict[str, Any]], meta: dict[str, Any]

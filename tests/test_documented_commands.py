@@ -144,6 +144,13 @@ RUN_BY: dict[str, str] = {
     "swarmrt train --config experiments/method_c.toml":
         "tests/test_learn_method_c.py::test_train_writes_curve_checkpoint_and_policy",
     "swarmrt train": "tests/test_learn_method_c.py::test_train_writes_curve_checkpoint_and_policy",
+    "swarmrt compose": "tests/test_compose_render.py::test_three_robots_and_a_pool_of_two",
+    "swarmrt compose --config my-12-robots.toml --out docker-compose.12.yml":
+        "tests/test_docker_faults.py::test_radio_faults_by_project_and_the_run_ends_well",
+    "SWARMRT_CONFIG_FILE=./my-12-robots.toml docker-compose -f docker-compose.12.yml up":
+        "tests/test_docker_faults.py::test_radio_faults_by_project_and_the_run_ends_well",
+    "swarmrt run --method C --env C --out results/c":
+        "tests/test_method_c.py::test_method_c_runs_distributed_with_the_shipped_policy",
     "swarmrt run --method C --env C --config c.toml":
         "tests/test_learn_method_c.py::test_a_trained_policy_runs_method_c_without_torch",
     "swarmrt maps --out results/maps": f"{_HERE}::test_maps_writes_every_builtin_map",

@@ -173,7 +173,7 @@ def test_a_retrained_method_c_policy_makes_the_old_runs_incomparable(tmp_path: P
     with pytest.raises(ExperimentError, match="policy_sha256"):
         run_experiment(config, out, workers=1)
     policy.unlink()
-    with pytest.raises(ExperimentError, match="policy.npz: No such file"):
+    with pytest.raises(ExperimentError, match=r"policy\.npz: No such file"):
         run_experiment(config, tmp_path / "other", workers=1)
 
 

@@ -188,6 +188,45 @@ def test_distributed_method_c_follows_the_inproc_trajectory(policy_file, tmp_pat
     no_tracebacks(run.logs())
 
 
+def test_the_shipped_policy_is_a_trained_one_for_these_features():
+    """swarmrt ships a policy trained by `swarmrt train` on the current state features."""
+    from swarmrt.agents.policy import SHIPPED, policy_identity
+
+    policy = policy_for(config("C"))  # refuses a policy trained on other features
+    ident = policy_identity()
+    assert ident["shipped"] and ident["file"] == str(SHIPPED)
+    assert ident["trained_on"] == "C" and ident["episodes"] > 0 and ident["env_steps"] > 0
+    assert policy.meta["config"]["train"]["episode_steps"] == 999  # the experiments' T
+
+
+@pytest.mark.slow
+def test_method_c_runs_distributed_with_the_shipped_policy(tmp_path):
+    """`swarmrt run --method C --mode distributed` with no [policy] file: every role a process,
+    the system and swarm agent processes on the shipped policy, the same run as in fast mode;
+    result.json names the policy it ran."""
+    from test_distributed import Run, no_tracebacks, small_config
+
+    from swarmrt.agents.policy import policy_identity
+    from swarmrt.runtime.cli import main
+
+    cfg = small_config(steps=50, robots=8)  # Method B in the file; --method C overrides it
+    run = Run(cfg, tmp_path / "dist", "--method", "C", command=("run", "--mode", "distributed"))
+    try:
+        run.connect()
+        assert run.wait() == 0, run.stderr.read_text()[-2000:]
+    finally:
+        run.stop()
+    config = tmp_path / "dist.toml"
+    assert main(["run", "--config", str(config), "--method", "C", "--mode", "fast",
+                 "--out", str(tmp_path / "fast"), "--rerun", "off"]) == 0
+    for name in ("coverage.csv", "events.csv"):
+        assert (run.out / name).read_text() == (tmp_path / "fast" / name).read_text()
+    result = run.result()
+    assert result["method"] == "C" and result["lockstep"] == "exact"
+    assert result["policy"] == policy_identity() and result["policy"]["shipped"]
+    no_tracebacks(run.logs())
+
+
 @pytest.mark.parametrize("command", [["run", "--mode", "fast"], ["run", "--mode", "inproc"],
                                      ["up"]])
 def test_run_without_a_policy_is_one_clear_error(command, tmp_path, capsys):

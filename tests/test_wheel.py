@@ -11,6 +11,7 @@ hold code that raises on import: the launcher and every role must ignore them.
 from __future__ import annotations
 
 import csv
+import json
 import os
 import shutil
 import subprocess
@@ -101,3 +102,15 @@ def test_installed_swarm_runs_from_a_directory_with_shadowing_folders(
     distributed, local = _coverage(shadowed_dir / "dist"), _coverage(shadowed_dir / "inproc")
     assert len(distributed) == 42  # header + steps 0..40
     assert distributed == local
+
+
+def test_the_installed_wheel_ships_the_method_c_policy(installed: Path, tmp_path: Path) -> None:
+    """`swarmrt run --method C` from the wheel alone: the policy is package data."""
+    swarmrt = installed.parent / "swarmrt"
+    env = dict(os.environ, SWARMRT_JIT="0")
+    run = _run([str(swarmrt), "run", "--method", "C", "--env", "A", "--robots", "4", "--steps",
+                "20", "--rerun", "off", "--out", "c"], cwd=tmp_path, env=env)
+    assert run.returncode == 0, run.stderr[-3000:]
+    policy = json.loads((tmp_path / "c" / "result.json").read_text())["policy"]
+    assert policy["shipped"] and policy["file"].startswith(str(installed.parents[1]))
+    assert policy["file"].endswith("swarmrt/agents/policies/method_c.npz")

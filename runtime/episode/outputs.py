@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from swarmrt.agents.policy import policy_identity
 from swarmrt.runtime.episode.plots import final_map
 from swarmrt.runtime.episode.record import EpisodeRecord
 from swarmrt.sim.maps import GridMap
@@ -56,6 +57,8 @@ def write_run(out_dir: Path, grid: GridMap, explored: np.ndarray, rec: EpisodeRe
     for a checkpoint); returns the result summary."""
     out_dir.mkdir(parents=True, exist_ok=True)
     result = rec.result()
+    if config.get("run", {}).get("method") == "C":
+        result["policy"] = policy_identity(config.get("policy", {}).get("file", ""))
     write_atomic(out_dir / "coverage.csv", coverage_csv(rec))
     write_atomic(out_dir / "events.csv", events_csv(rec.events))
     write_atomic(out_dir / "config.json", json.dumps(config, indent=2) + "\n")
