@@ -139,6 +139,10 @@ RUN_BY: dict[str, str] = {
     "swarmrt calibrate": f"{_HERE}::test_calibrate_on_a_tiny_budget_from_the_cli",
     "swarmrt study experiments/comm.toml --workers 2 --report docs/study.md":
         "tests/test_study.py::test_study_with_report_runs_what_is_missing_and_writes_the_report",
+    "swarmrt study experiments/comm.toml --report docs/study.md":
+        "tests/test_study.py::test_study_with_report_runs_what_is_missing_and_writes_the_report",
+    "swarmrt study experiments/comm.toml":
+        "tests/test_study.py::test_study_with_report_runs_what_is_missing_and_writes_the_report",
     "swarmrt study experiments/comm.toml --estimate": "tests/test_study.py::test_the_cli_reports_and_estimates",
     "swarmrt report results/comm": "tests/test_study.py::test_the_cli_reports_and_estimates",
     "swarmrt train --config experiments/method_c.toml":
