@@ -19,6 +19,7 @@ run: $(STAMP)
 	$(BIN)/swarmrt up --method B --env B --out results/latest
 
 test: $(STAMP)
+	deploy/host-packages.sh
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
 
