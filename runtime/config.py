@@ -52,12 +52,11 @@ class RunSection:
     """Environment: A, B, C, cave:SEED, or a map file (.yaml ROS map_server, .png)."""
     robots: int = 20
     """Number of robots (the paper: 20)."""
-    steps: int = 2222
-    """Episode length T in steps when a config names none. 2222 was the first milestone's
-    calibration (Method A's median ~55% in Environment A over 256 episodes); on issue 10's
-    corrected dynamics `swarmrt calibrate --episodes 256` gives 999, which
-    experiments/paper.toml uses (docs/experiments.md). The default has not followed yet:
-    `make run`, the README's examples and the tests that assume it must move with it."""
+    steps: int = 999
+    """Episode length T in steps when a config names none: the paper's rule (Method A's median
+    R(T) in the middle of 50-60% in Environment A), `swarmrt calibrate --episodes 256` on the
+    current dynamics, as experiments/paper.toml (docs/experiments.md). The first milestone's
+    dynamics, whose leader jammed in corners, needed 2222."""
     seed: int = 0
     """Seed of every random draw of the run."""
     method: str = "A"
