@@ -210,3 +210,21 @@ def test_a_hundred_robot_processes_complete_a_few_steps(tmp_path: Path) -> None:
     assert result["steps"] == 8 and result["robots"] == 100
     assert result["lockstep"] == "exact", result["lockstep_issues"]
     assert len(list((out / "logs").glob("robot-*.log"))) == 100
+
+
+def test_profiled_run_writes_one_profile_per_role_into_a_new_directory(tmp_path: Path) -> None:
+    """`SWARMRT_PROFILE=DIR swarmrt up ...` (bench/README): DIR need not exist; every role
+    process writes its cProfile there and the run still ends 0."""
+    import pstats
+
+    out, where = tmp_path / "profiled", tmp_path / "not" / "yet" / "there"
+    proc = subprocess.Popen(
+        [*SWARMRT, "up", "--env", "A", "--method", "B", "--robots", "3", "--rerun", "off",
+         "--steps", "10", "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env={**os.environ, "SWARMRT_PROFILE": str(where)})
+    _finish(proc, out)
+    roles = sorted(p.name.rsplit("-", 1)[0] for p in where.glob("*.prof"))  # <role>-<pid>
+    assert roles.count("robot") == 3  # a robot learns its id only after it started
+    assert {"sim", "system-agent", "swarm-agent-0"} <= set(roles)
+    assert pstats.Stats(str(next(where.glob("robot-*.prof")))).total_calls > 0

@@ -82,6 +82,18 @@ def _profiler():
     return profiler
 
 
+def _dump_profile(profiler, name: str) -> None:
+    """Write the role's profile into ``SWARMRT_PROFILE`` (created if missing); a directory
+    that cannot be written costs a warning, never the role's exit code."""
+    profiler.disable()
+    where = Path(os.environ[PROFILE_ENV]) / f"{name.replace('/', '-')}-{os.getpid()}.prof"
+    try:
+        where.parent.mkdir(parents=True, exist_ok=True)
+        profiler.dump_stats(where)
+    except OSError as err:
+        log.warning("%s: could not write its profile to %s: %s", name, where, err)
+
+
 def run_role(name: str, body) -> int:
     """Run a role's main and end the process right after it.
 
@@ -98,9 +110,7 @@ def run_role(name: str, body) -> int:
         log.error("%s: %s", name, err)
     finally:
         if profiler is not None:
-            profiler.disable()
-            where = Path(os.environ[PROFILE_ENV]) / f"{name.replace('/', '-')}-{os.getpid()}.prof"
-            profiler.dump_stats(where)
+            _dump_profile(profiler, name)
         logging.shutdown()
         sys.stdout.flush()
         sys.stderr.flush()
