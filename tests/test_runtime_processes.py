@@ -228,3 +228,15 @@ def test_profiled_run_writes_one_profile_per_role_into_a_new_directory(tmp_path:
     assert roles.count("robot") == 3  # a robot learns its id only after it started
     assert {"sim", "system-agent", "swarm-agent-0"} <= set(roles)
     assert pstats.Stats(str(next(where.glob("robot-*.prof")))).total_calls > 0
+
+
+@pytest.mark.parametrize("level, logged", [("bogus", True), ("debug", False)])
+def test_a_bad_log_level_is_reported_and_the_role_runs(level: str, logged: bool) -> None:
+    """`SWARMRT_LOG` with a typo once stopped the router (and `swarmrt up` said only that
+    nothing listened); now a role logs at INFO and says why. Names are case-insensitive."""
+    code = ("import logging; from swarmrt.runtime.roles.base import run_role; "
+            "run_role('probe', lambda: logging.getLogger('swarmrt').info('ran') or 7)")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env={**os.environ, "SWARMRT_LOG": level}, timeout=120)
+    assert done.returncode == 7 and "probe INFO ran" in done.stderr, done.stderr
+    assert ("is not a level" in done.stderr) is logged, done.stderr

@@ -59,9 +59,19 @@ def wait_body(node: Node, key: str, t: int) -> Message | None:
 
 
 
+LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")
+
+
 def _setup_logging(role: str) -> None:
-    logging.basicConfig(level=os.environ.get("SWARMRT_LOG", "INFO"),
-                        format=f"%(asctime)s {role} %(levelname)s %(message)s", stream=sys.stderr)
+    """Log to stderr at ``SWARMRT_LOG`` (a level name, default INFO); an unknown name is
+    reported in the log and INFO is used, so a typo cannot stop a role."""
+    wanted = os.environ.get("SWARMRT_LOG", "INFO")
+    level = wanted.upper() if wanted.upper() in LEVELS else "INFO"
+    logging.basicConfig(level=level, stream=sys.stderr,
+                        format=f"%(asctime)s {role} %(levelname)s %(message)s")
+    if level != wanted.upper():
+        log.warning("SWARMRT_LOG=%r is not a level (%s): logging at INFO", wanted,
+                    ", ".join(LEVELS))
 
 
 
@@ -70,14 +80,24 @@ PROFILE_ENV = "SWARMRT_PROFILE"
 ``<role>-<pid>.prof`` there when it ends, e.g. ``SWARMRT_PROFILE=/tmp/prof swarmrt up ...``
 (the launcher's children inherit it); read them with ``pstats``."""
 
+PROFILE_CLOCK_ENV = "SWARMRT_PROFILE_CLOCK"
+"""``cpu`` (default): the profile counts the main thread's CPU time, so waiting for messages
+and being preempted by the other processes of a busy machine cost nothing in it; ``wall``:
+elapsed time, where the waits show (in ``SimpleQueue.get``)."""
+
 
 def _profiler():
     """A running cProfile.Profile when ``SWARMRT_PROFILE`` is set, else None."""
     if not os.environ.get(PROFILE_ENV):
         return None
     import cProfile
+    import time
 
-    profiler = cProfile.Profile()
+    clock = os.environ.get(PROFILE_CLOCK_ENV, "cpu")
+    if clock not in ("cpu", "wall"):
+        log.warning("%s=%r is neither 'cpu' nor 'wall': profiling CPU time",
+                    PROFILE_CLOCK_ENV, clock)
+    profiler = cProfile.Profile(time.perf_counter if clock == "wall" else time.thread_time)
     profiler.enable()
     return profiler
 
