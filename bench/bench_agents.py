@@ -89,7 +89,7 @@ class LevelTimer:
 
     def report(self, total: float) -> dict[str, float]:
         """Shares of ``total`` (kernels are parts of their level; glue = level - kernels)."""
-        s = dict(self.seconds)
+        s = defaultdict(float, self.seconds)  # a level never called (no new plan) took 0 s
         s["robots (glue)"] = s["robots"] - s["robots (kernel)"] - s["robots (neighbour lists)"]
         s["swarm agents (glue)"] = s["swarm agents"] - s["swarm agents (kernel)"]
         levels = ("robots", "swarm agents", "system agents", "world", "recording",

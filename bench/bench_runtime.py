@@ -145,6 +145,11 @@ def cpu_window(procs: dict[int, str], clock: dict[int, float], seconds: float
     time.sleep(seconds)
     s1 = max(clock)
     n = max(1, s1 - s0)
+    ended = [p for p in procs if not Path(f"/proc/{p}").exists()]
+    if ended:  # an ended process reads as 0 s: the split would be negative
+        print(f"bench_runtime: {len(ended)} role process(es) ended inside the {seconds:g}-s CPU "
+              "window: no CPU split for this run (give it more --steps)", file=sys.stderr)
+        return {}
     per: dict[str, list[float]] = collections.defaultdict(list)
     for p, role in procs.items():
         per[role].append((cpu_seconds(p) - before[p]) * 1000 / n)

@@ -94,9 +94,9 @@ def split(n_steps: int) -> dict[str, float]:
     start = time.perf_counter()
     for t in range(n_steps):
         kernels.step_worlds(b.seeds, t, b.pos, b.heading, b.alive, kinds[t], value[t], target[t],
-                            b.collisions, b.explored, b._blocked, b._occupied, b._explorable,
-                            b._params, obs.collided, obs.odom_value, obs.ir, obs.uwb_range,
-                            obs.uwb_bearing, obs.uwb_rel_heading)
+                            b.collisions, b.explored, b._explored_count, b._blocked, b._occupied,
+                            b._explorable, b._params, obs.collided, obs.odom_value, obs.ir,
+                            obs.uwb_range, obs.uwb_bearing, obs.uwb_rel_heading)
     kernel = time.perf_counter() - start
     if not np.array_equal(a.pos, b.pos):
         raise AssertionError("the kernel-only loop diverged from World.step")
@@ -106,9 +106,9 @@ def split(n_steps: int) -> dict[str, float]:
     for t in range(n_steps):
         kernels.step_worlds(b.seeds[no], t, b.pos[no], b.heading[no], b.alive[no], kinds[t][no],
                             value[t][no], target[t][no], b.collisions[no], b.explored[no],
-                            b._blocked, b._occupied, b._explorable, b._params, obs.collided[no],
-                            obs.odom_value[no], obs.ir[no], obs.uwb_range[no],
-                            obs.uwb_bearing[no], obs.uwb_rel_heading[no])
+                            b._explored_count[no], b._blocked, b._occupied, b._explorable,
+                            b._params, obs.collided[no], obs.odom_value[no], obs.ir[no],
+                            obs.uwb_range[no], obs.uwb_bearing[no], obs.uwb_rel_heading[no])
     dispatch = time.perf_counter() - start
     step_us, kernel_us, dispatch_us = (x / n_steps * 1e6 for x in (whole, kernel, dispatch))
     return {"step_us": step_us, "kernel_us": kernel_us, "dispatch_us": dispatch_us,
