@@ -3,9 +3,9 @@ line (bench/README.md). The figures are not checked (they belong to a quiet mach
 real budget); that the code runs against today's kernels and runtime is. Two benches had
 broken silently when the kernels' signatures changed, which is why this exists.
 
-``bench_study`` and ``bench_secure`` are left out: even on their smallest budget they run a
-study or four secure swarms (1-2 min); they share their code paths with the study and secure
-tests.
+``bench_study`` is left out: even on its smallest budget it runs a study of every cell
+(~2 min here); its code is the study's and ``swarmrt study --estimate``'s, which
+tests/test_study.py runs.
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ TINY = {
     "run_telemetry": ["--steps", "100", "--inproc-steps", "20", "--repeat", "1"],
     "learn": ["--worlds", "1", "--steps", "100", "--repeat", "1"],
     "runtime": ["--steps", "40", "--skip-big", "--n", "50", "--no-profile"],
+    "secure": ["--robots", "3", "--steps", "30", "--repeat", "1", "--n", "50"],
 }
 
 HANG = 900.0
@@ -38,7 +39,7 @@ HANG = 900.0
 
 def test_every_bench_is_smoke_tested_or_excused() -> None:
     names = {p.stem.removeprefix("bench_") for p in BENCH.glob("bench_*.py")}
-    assert names == set(TINY) | {"study", "secure"}
+    assert names == set(TINY) | {"study"}
 
 
 @pytest.mark.parametrize("name", sorted(TINY))

@@ -1,5 +1,5 @@
 # ruff: noqa: E501  (the registry keeps each command and its test on one line)
-"""Every command README.md, docs/*.md and deploy/README.md show is run by a test (issue 16).
+"""Every command README.md, docs/*.md, deploy/README.md and bench/README.md show is run by a test (issue 16).
 
 The commands are read from the Markdown: each line of a fenced block (not toml / yaml / json)
 that starts with a program (``swarmrt``, ``make``, ``docker-compose``, ``docker``,
@@ -35,7 +35,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")), ROOT / "deploy" / "README.md"]
+DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")), ROOT / "deploy" / "README.md",
+        ROOT / "bench" / "README.md"]
 SWARMRT = [sys.executable, "-m", "swarmrt.runtime.cli"]
 _PROGRAM = re.compile(r"^(?:[A-Z_]+=\S+\s+)*(?:swarmrt|make|docker-compose|docker|\.venv/bin/\S+|"
                       r"deploy/\S+\.sh)(?:\s|$)")
@@ -87,6 +88,7 @@ _CONSOLE = "tests/test_console.py"
 RUN_BY: dict[str, str] = {
     # the quick start and the Makefile
     "make run": f"{_HERE}::test_make_run_configuration_is_lockstep_exact_and_the_fast_episode",
+    "swarmrt up --method B --env B": f"{_HERE}::test_make_run_configuration_is_lockstep_exact_and_the_fast_episode",
     "make test": f"{_HERE}::test_make_test_is_ruff_and_the_whole_suite",
     "make images": f"{_HERE}::test_make_images_is_the_build_script_the_docker_tests_run",
     "make maps": f"{_HERE}::test_maps_writes_every_builtin_map",
@@ -106,8 +108,6 @@ RUN_BY: dict[str, str] = {
     "swarmrt run --mode inproc": "tests/test_cli_run.py::test_inproc_mode_gives_the_same_episode_as_fast",
     "swarmrt run --method B --env B --out results/b": "tests/test_telemetry_run.py::test_the_recording_has_the_documented_entities",
     "swarmrt run --method B --env B": "tests/test_telemetry_run.py::test_the_recording_has_the_documented_entities",
-    "swarmrt up --method B --env B --robots 10":
-        f"{_CONSOLE}::test_a_run_on_a_terminal_shows_a_live_progress_line",
     "swarmrt up --out results/latest": f"{_LIVE}::test_loss_acts_from_the_announced_step_in_every_process",
     # status and faults of a local run
     "swarmrt status": f"{_CONSOLE}::test_status_shows_a_live_run_as_a_table_and_as_json",
@@ -145,6 +145,16 @@ RUN_BY: dict[str, str] = {
         "tests/test_study.py::test_study_with_report_runs_what_is_missing_and_writes_the_report",
     "swarmrt study experiments/comm.toml --estimate": "tests/test_study.py::test_the_cli_reports_and_estimates",
     "swarmrt report results/comm": "tests/test_study.py::test_the_cli_reports_and_estimates",
+    "swarmrt study --estimate": "tests/test_study.py::test_the_cli_reports_and_estimates",
+    "swarmrt study experiments/comm.toml --estimate --workers 2": "tests/test_study.py::test_the_cli_reports_and_estimates",
+    "swarmrt study experiments/comm.toml --estimate --episodes 4 --steps 600 --workers 2": "tests/test_study.py::test_the_cli_reports_and_estimates",
+    "swarmrt study experiments/comm.toml --episodes 4 --steps 600 --workers 2 --out /tmp/val": "tests/test_study.py::test_study_with_report_runs_what_is_missing_and_writes_the_report",
+    # benchmarks (bench/README.md), each on a tiny budget
+    ".venv/bin/python bench/bench_world.py [--steps 20000] [--batch-steps 1000]": "tests/test_benches.py::test_bench_runs_and_ends_with_its_json_line",
+    ".venv/bin/python bench/bench_agents.py --repeat 5": "tests/test_benches.py::test_bench_runs_and_ends_with_its_json_line",
+    ".venv/bin/python bench/bench_runtime.py [--steps 600] [--big-steps 120] [--skip-big]": "tests/test_benches.py::test_bench_runs_and_ends_with_its_json_line",
+    ".venv/bin/python bench/bench_secure.py [--robots 20] [--steps 600] [--repeat 3] [--n 3000]": "tests/test_benches.py::test_bench_runs_and_ends_with_its_json_line",
+    ".venv/bin/python bench/bench_learn.py [--worlds 8] [--steps 1000] [--repeat 3]": "tests/test_benches.py::test_bench_runs_and_ends_with_its_json_line",
     "swarmrt train --config experiments/method_c.toml":
         "tests/test_learn_method_c.py::test_train_writes_curve_checkpoint_and_policy",
     "swarmrt train": "tests/test_learn_method_c.py::test_train_writes_curve_checkpoint_and_policy",
@@ -229,6 +239,11 @@ RUN_BY: dict[str, str] = {
         f"{_DOCKER}::test_up_returns_by_itself_and_roles_exit_zero",
 }
 NOT_RUN: dict[str, str] = {
+    "make bench": "every bench at its real budget takes most of an hour; each bench is run on a "
+        "tiny budget by tests/test_benches.py (bench_study excepted, see there)",
+    ".venv/bin/python bench/bench_study.py [--episodes 2] [--steps 300] [--workers 2]":
+        "runs a study of every cell even at its smallest (~2 min); its code is `swarmrt study "
+        "--estimate` and the study's, run by tests/test_study.py",
     "SWARMRT_RERUN=connect docker-compose up":
         "needs a viewer listening on the host's 0.0.0.0:9876, which the machine's other users "
         "share; the connect path itself is test_rerun_connect_from_the_cli_streams_every_frame_"
