@@ -88,6 +88,8 @@ def vm_rss_mb(pid: int) -> float | None:
 def profile(pid: int, seconds: float, out: Path) -> Path | None:
     """``py-spy record`` of one process, raw collapsed stacks (with idle frames)."""
     if not PY_SPY.exists():
+        print(f"bench_runtime: no {PY_SPY} (the dev extra installs it): no main-thread samples",
+              file=sys.stderr)
         return None
     subprocess.run([str(PY_SPY), "record", "--pid", str(pid), "--duration", str(int(seconds)),
                     "--rate", "200", "--idle", "--format", "raw", "--output", str(out),
