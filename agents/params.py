@@ -59,6 +59,12 @@ class SwarmParams:
     """Safety threshold of the fuzzy soft threshold (paper default 0.5)."""
     k_e: float = 10.0
     """Von Mises concentration of the exploration term P_e (paper default 10.0)."""
+    k_e_after_stop: float = 0.0
+    """Concentration of P_e, still centred on the leader's heading, for the decision after a
+    leg blocked before half its length. 0 (the default, our stuck-recovery rule): P_e is
+    flat, a dead end may be left the way the swarm came. The paper keeps P_e after every leg
+    (k_e). Values between ask for the open direction nearest the blocked one (a wall followed,
+    a narrow exit taken); measured in docs/experiments.md, "What we tried"."""
     k_c: float = 5.0
     """Steepness of the fuzzy soft threshold (collision suppression, paper default 5.0)."""
     decay: float = 0.97

@@ -15,9 +15,9 @@ proportional to R (:func:`select_heading`). The previous heading is the leader's
 heading, i.e. angle 0 in its own frame, except after a branch: then the system agent names
 the direction of the swarm's branch (the plan's ``toward``), and P_e is centred there for
 the first leg. When the leader's last leg was blocked before half its length there was no
-previous motion to continue, and P_e is flat (k_e = 0): a dead end may be left the way the
-swarm came, which the von Mises term would otherwise forbid. This is the one stuck-recovery
-rule of the swarm, the same for Methods A and B.
+previous motion to continue, and P_e is flat (``k_e_after_stop`` = 0, the default): a dead
+end may be left the way the swarm came, which the von Mises term would otherwise forbid. This
+is the one stuck-recovery rule of the swarm, the same for Methods A and B.
 
 What enters the memory: the paper builds D "from obstacle information". A member's IR
 reading, or blocked drive, that falls on another member's reported position is that member,
@@ -65,6 +65,7 @@ class SwarmLimits(NamedTuple):
     sectors: int
     th: float
     k_e: float
+    k_e_after_stop: float
     k_c: float
     decay: float
     hit_range: float
@@ -445,7 +446,7 @@ def swarm_step(seeds, swarm_ids, leaders, slots, ptr, idx, toward_stamp, toward_
                            _VFH, np.uint64(0))
             moved = mem.leg_driven[m] >= 0.5 * lim.leader_leg
             course = mem.course[m] if mem.course_due[m] else 0.0
-            k_e_s = k_e[s] if moved or mem.course_due[m] else 0.0
+            k_e_s = k_e[s] if moved or mem.course_due[m] else lim.k_e_after_stop
             out_heading[s] = vfh_heading(mem.hx[m], mem.hy[m], mem.hw[m], lim, u, th[s], k_e_s,
                                          k_c[s], course)
             if mem.holding[m] >= lim.max_hold or gathered(lo, hi, idx, rep_leader, leaders[s],

@@ -144,6 +144,7 @@ _BOUNDS: dict[tuple[str, str], tuple[float | None, float | None]] = {
     ("sensors", "uwb_range"): (0.0, 1000.0), ("sensors", "uwb_noise"): (0.0, 10.0),
     ("sensors", "uwb_bearing_noise"): (0.0, math.pi),
     ("swarm", "sectors"): (4, 360), ("swarm", "th"): (0.0, 1.0), ("swarm", "k_e"): (0.0, 100.0),
+    ("swarm", "k_e_after_stop"): (0.0, 100.0),
     ("swarm", "k_c"): (0.0, 100.0), ("swarm", "decay"): (0.0, 1.0),
     ("swarm", "memory"): (1, 4096), ("swarm", "mobility_sectors"): (4, 64),
     ("swarm", "score_smoothing"): (0.0, 1.0), ("swarm", "motion_sigma"): (1e-4, 10.0),

@@ -320,19 +320,30 @@ def test_a_ready_leader_is_answered_once_per_round_trip():
     assert answered == [0, -1, 2, -1, 4, -1]
 
 
-def test_heading_ignores_p_e_after_a_blocked_leg():
-    def spread(blocked: bool) -> float:
-        out = []
-        for stamp in range(1, 200):
-            sw = OneSwarm(n=2)
-            sw.q[1] = (0.3, 0.0)
-            sw.ready[0] = True
-            sw.mem.leg_driven[0] = 0.0 if blocked else LIM.leader_leg
-            out.append(sw.step(stamp)["heading"][0])
-        return np.abs(np.array(out)).max()
+def _spread_after_leg(blocked: bool, **changes) -> float:
+    """Largest |heading| the swarm agent picks over 199 draws after a free or blocked leg."""
+    out = []
+    for stamp in range(1, 200):
+        sw = OneSwarm(n=2, **changes)
+        sw.q[1] = (0.3, 0.0)
+        sw.ready[0] = True
+        sw.mem.leg_driven[0] = 0.0 if blocked else LIM.leader_leg
+        out.append(sw.step(stamp)["heading"][0])
+    return np.abs(np.array(out)).max()
 
-    assert spread(False) <= math.radians(40) + 1e-9
-    assert spread(True) > math.radians(120)
+
+def test_heading_ignores_p_e_after_a_blocked_leg():
+    assert LIM.k_e_after_stop == 0.0  # the default: P_e flat after a blocked leg
+    assert _spread_after_leg(False) <= math.radians(40) + 1e-9
+    assert _spread_after_leg(True) > math.radians(120)
+
+
+def test_k_e_after_stop_keeps_p_e_after_a_blocked_leg():
+    """The paper's reading (P_e after every leg): k_e_after_stop = k_e makes a blocked leg's
+    next heading as narrow as a free leg's; a small value widens it without making it flat."""
+    assert _spread_after_leg(True, k_e_after_stop=LIM.k_e) <= math.radians(40) + 1e-9
+    loose = _spread_after_leg(True, k_e_after_stop=1.0)
+    assert math.radians(40) < loose < _spread_after_leg(True) + 1e-9
 
 
 def test_stuck_member_scores_below_a_moving_one():
