@@ -140,6 +140,12 @@ class SystemParams:
     """A UWB contact is remembered for this many steps."""
     lost_after: int = 40
     """A robot not heard from for this many steps leaves its swarm."""
+    reform: bool = True
+    """A robot in no swarm that is heard and near no leader founds a swarm of its own when a
+    swarm agent is free and fewer than ``swarm_agents`` swarms exist (Method A: while none
+    does), one per decision; robots near it then join it. Without it, swarms that dissolved
+    in a radio outage never form again (docs/study.md). Not in the paper, which has no
+    outages; the references (random, levy, frontier) never form swarms."""
     swarm_agents: int = 4
     """Size of the swarm-agent pool: at most this many swarms exist at once. With th_b = 10,
     20 robots split in halves into at most four swarms of five."""

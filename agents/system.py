@@ -12,7 +12,11 @@ the rule. Ours, evaluated every ``decision_period`` steps:
 
 1. Maintain: a robot not heard for ``lost_after`` steps leaves its swarm; a swarm that lost
    its leader gets the best-scored member as leader. A robot in no swarm that has a UWB
-   contact with a leader within ``contact_range`` joins that leader's swarm.
+   contact with a leader within ``contact_range`` joins that leader's swarm. A robot in no
+   swarm that is heard but near no leader founds a swarm of its own (``reform``; the lowest
+   such robot id, one swarm per decision, while an agent is free and the swarm cap allows):
+   after a radio outage has dissolved every swarm, swarms form again around whoever is heard
+   first, and robots near them join.
 2. Integrate (Method B): a swarm that meets another — their leaders in UWB contact within
    ``contact_range`` — merges into it when it is small (c_r <= th_i) or at a dead end: for
    ``dead_end_steps`` it saw no open sector outside the way it came (:func:`dead_end`).
@@ -216,15 +220,18 @@ class SystemAgent:
     events: list[Event] = field(default_factory=list)
     thresholds: tuple[int, int] = (0, 0)
     """(th_b, th_i) of the current decision."""
+    reform: bool = True
+    """Whether robots in no swarm found swarms (``params.reform``; never without a formation)."""
 
     def __post_init__(self) -> None:
         self.thresholds = (self.params.th_b, self.params.th_i)
+        self.reform = self.reform and self.params.reform
 
     @classmethod
     def start(cls, params: SystemParams, n_robots: int, mobility_sectors: int = 8,
               formation: bool = True) -> SystemAgent:
         """The initial deployment: one swarm of every robot led by robot 0, or none."""
-        agent = cls(params, n_robots, mobility_sectors)
+        agent = cls(params, n_robots, mobility_sectors, reform=formation)
         if formation:
             agent.swarms[0] = Swarm(0, 0, list(range(n_robots)))
             agent.next_id = 1
@@ -311,15 +318,30 @@ class SystemAgent:
 
     def _rejoin(self, t: int, contacts: Contacts, lost: set[int], new: list[Event]) -> None:
         placed = {m for s in self.swarms.values() for m in s.members}
-        for rid in range(self.n_robots):
-            if rid in placed or rid in lost or not self.swarms:
-                continue
-            best = self._nearest_leader(t, contacts, rid, exclude=None)
+        alone = [rid for rid in range(self.n_robots) if rid not in placed and rid not in lost]
+        for rid in list(alone):
+            best = self._nearest_leader(t, contacts, rid, exclude=None) if self.swarms \
+                else None
             if best is not None:
                 s = self.swarms[best[0]]
                 s.members = sorted([*s.members, rid])
+                alone.remove(rid)
                 new.append(Event(t, "join", s.sid, f"robot {rid} in UWB contact with leader "
                                  f"{s.leader} joined swarm {s.sid}"))
+        if alone:  # joining first; then the lowest robot still alone may found a swarm
+            self._found(t, alone[0], new)
+
+    def _found(self, t: int, rid: int, new: list[Event]) -> None:
+        """Robot ``rid``, heard and in no swarm, near no leader, founds a swarm (``reform``)."""
+        cap = self.params.swarm_agents if self.params.branching else 1
+        agent = self._free_agent(self.live) if self.reform and len(self.swarms) < cap else None
+        if agent is None:
+            return
+        sid = self.next_id
+        self.next_id += 1
+        self.swarms[sid] = Swarm(sid, rid, [rid], agent)
+        new.append(Event(t, "form", sid, f"robot {rid}, heard but in no swarm and near no "
+                         f"leader, founds swarm {sid} (swarm agent {agent})"))
 
     def _nearest_leader(self, t: int, contacts: Contacts, rid: int,
                         exclude: int | None) -> tuple[int, float] | None:

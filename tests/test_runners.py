@@ -176,6 +176,26 @@ def test_fast_equals_inproc_under_loss_delay_bursts_and_a_partition():
     assert radio["dropped"] > 0.2 * (radio["delivered"] + radio["dropped"])
 
 
+def test_swarms_form_again_after_the_radio_was_down_the_same_in_both_runners():
+    """Every swarm dissolves in a 60-step radio outage; once robots are heard again a swarm
+    forms around the first and the others join it (agents.system, ``reform``), the same
+    step for step in process and on the fast path; without ``reform`` nobody is in a swarm
+    at the end."""
+    down = [{"from_step": 20, "to_step": 80, "partition": True}]
+    cfg = config("B", robots=10, impairment=down)
+    runner = inproc_runner(cfg, 200)
+    a = fast(cfg, 200)[0]
+    assert_same(a, runner.record)
+    events = [e for e in a.events if e["kind"] != "fault"]
+    assert [e["kind"] for e in events[:2]] == ["lost", "dissolve"]
+    formed = [e for e in events if e["kind"] == "form"]
+    assert formed and all(e["step"] > 80 for e in formed)
+    assert any(e["kind"] == "join" and e["step"] > formed[0]["step"] for e in events)
+    assert (np.array(a.swarm_ids[-1]) >= 0).sum() >= 2  # robots in swarms again
+    off = fast(config("B", robots=10, impairment=down, system={"reform": False}), 200)[0]
+    assert "form" not in kinds(off) and (np.array(off.swarm_ids[-1]) < 0).all()
+
+
 def test_impaired_worlds_batched_equal_each_seed_run_in_process():
     cfg = config("B", robots=12, impairment=STORM)
     seeds = [2, 7]

@@ -454,6 +454,51 @@ def test_random_method_starts_with_no_swarm_and_nobody_joins():
     assert a.step(T, c, {}) == [] and a.swarms == {}
 
 
+def forming(swarms: list[tuple[int, int, list[int]]], params: SystemParams = P) -> SystemAgent:
+    """:func:`agent` for a run with a formation (Methods A, B, C), where swarms may form."""
+    a = agent(swarms, params)
+    a.reform = params.reform
+    return a
+
+
+def test_after_every_swarm_dissolved_one_forms_per_decision_and_robots_join_it():
+    a = forming([(0, 0, list(range(N_ROBOTS)))])
+    c = heard(T)
+    c.heard[:] = 0  # a radio outage: nobody heard for longer than lost_after
+    t = P.lost_after + 2 * T
+    assert [e.kind for e in a.step(t, c, {})] == ["lost", "dissolve"] and a.swarms == {}
+    t += T  # the radio is back: everyone is heard again
+    c.heard[:] = t - 1
+    events = a.step(t, c, {})
+    assert [(e.kind, e.swarm) for e in events] == [("form", 1)]  # one swarm, a fresh id
+    assert table(a) == {1: (0, [0])} and "robot 0" in events[0].detail
+    contact(c, 5, 0, t, 0.8)  # robot 5 ranges to the new leader; 9 is far from everyone
+    t += T
+    c.heard[:] = t - 1
+    events = a.step(t, c, {})
+    assert [(e.kind, e.swarm) for e in events] == [("join", 1), ("form", 2)]
+    assert table(a) == {1: (0, [0, 5]), 2: (1, [1])}  # robot 1, the lowest in no swarm
+
+
+def test_swarms_form_only_up_to_the_cap_and_not_in_method_a_beside_a_swarm():
+    a = forming([(0, 0, list(range(10)))], params=replace(P, branching=False))
+    c = heard(2 * T)
+    a.step(2 * T, c, {})
+    assert sorted(a.swarms) == [0]  # Method A: one swarm at most; robots 10-19 stay alone
+    b = forming([(k, 4 * k, [4 * k]) for k in range(P.swarm_agents)])
+    b.step(2 * T, heard(2 * T), {})
+    assert len(b.swarms) == P.swarm_agents
+
+
+def test_without_reform_a_dissolved_swarm_never_forms_again():
+    a = forming([(0, 0, [0, 1])], params=replace(P, reform=False))
+    c = heard(T)
+    c.heard[:] = 0
+    a.step(P.lost_after + 2 * T, c, {})
+    c.heard[:] = P.lost_after + 3 * T - 1
+    assert a.step(P.lost_after + 3 * T, c, {}) == [] and a.swarms == {}
+
+
 # -- invariants under random inputs ------------------------------------------------------------
 
 
@@ -503,10 +548,13 @@ def test_random_decisions_keep_one_leader_per_swarm_and_one_swarm_per_robot(scen
         for e in events:
             assert e.step == t
             assert e.kind in ("lost", "leader", "dissolve", "join", "merge", "branch",
-                              "failover")
-            if e.kind == "branch":
+                              "failover", "form")
+            if e.kind in ("branch", "form"):
                 assert e.swarm not in seen_ids  # a fresh, never used swarm id
+            if e.kind == "branch":
                 assert len(a.swarms[e.swarm].members) >= max(params.th_i, 2)
+        assert len(a.swarms) <= (params.swarm_agents if params.branching else 1) \
+            or not [e for e in events if e.kind == "form"]
         new_ids = set(a.swarms) - before
         assert not new_ids & seen_ids
         seen_ids |= new_ids
