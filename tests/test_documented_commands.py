@@ -311,10 +311,21 @@ def _recipe(target: str) -> list[str]:
             for line in body.group(1).splitlines()]
 
 
+HAS_VULKAN_DRIVER = any(Path("/usr/share/vulkan/icd.d").glob("*.json"))
+
+
 def test_make_test_is_ruff_and_the_whole_suite() -> None:
-    """``make test`` runs this very suite; what it runs is ruff, then pytest on all of it."""
+    """``make test`` runs this very suite: the host packages it needs (installed when
+    missing), then ruff, then pytest on all of it."""
     venv = Path(sys.executable).parent
-    assert _recipe("test") == [f"{venv}/ruff check .", f"{venv}/python -m pytest -q"]
+    assert _recipe("test") == ["deploy/host-packages.sh", f"{venv}/ruff check .",
+                               f"{venv}/python -m pytest -q"]
+    script = ROOT / "deploy" / "host-packages.sh"
+    assert os.access(script, os.X_OK)
+    if HAS_VULKAN_DRIVER:  # already there: the script only looks, and says nothing
+        done = subprocess.run([str(script)], capture_output=True, text=True, timeout=60)
+        assert (done.returncode, done.stdout, done.stderr) == (0, "", "")
+
 
 
 def test_make_images_is_the_build_script_the_docker_tests_run() -> None:
