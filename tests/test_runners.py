@@ -166,12 +166,13 @@ def inproc_runner(cfg, steps: int) -> InprocRunner:
 
 
 def test_fast_equals_inproc_under_loss_delay_bursts_and_a_partition():
-    cfg = config("B", seed=1, impairment=STORM)  # a seed whose swarm branches by step 450
+    cfg = config("B", seed=2, impairment=STORM)  # a seed whose swarm branches by step 450
     runner = inproc_runner(cfg, 450)
     a = fast(cfg, 450)[0]
     assert_same(a, runner.record)
     assert_same_links(a, runner)
-    assert {"branch", "lost", "join"} <= set(kinds(a))  # the partition cut robots 3-5 off
+    # the partition cut robots 3-5 off: lost, then back in a swarm they found or join
+    assert {"branch", "lost", "join", "form"} <= set(kinds(a))
     radio = a.extra["links"]["radio"]
     assert radio["dropped"] > 0.2 * (radio["delivered"] + radio["dropped"])
 
