@@ -9,7 +9,7 @@ and through `swarmrt fault`:
   (``failover`` event; the plan names another agent);
 - cuts the radio network of a follower robot -> the system agent drops it from its swarm
   (``lost``); its body keeps stepping; once dropped it is healed -> it is re-admitted
-  (``join``) and reports as a follower again;
+  (``join``, or it founds a swarm: ``form``) and reports from a swarm again;
 - meanwhile an application-level radio loss (and `fault show` with it live), and iptables loss
   plus a tbf bandwidth limit on another robot, then heals them; then restarts the killed agent;
 - asks `swarmrt status --project P` once, after the failover.
@@ -486,8 +486,9 @@ def test_standby_takes_over_the_killed_agents_swarm(scenario: Scenario) -> None:
 def test_cut_robot_is_alone_during_the_cut_and_in_a_swarm_after(scenario: Scenario) -> None:
     """Evidence: the system agent's ``lost`` event for the robot between the cut and the heal
     (no radio message of it arrived for lost_after steps, while its body kept stepping), its
-    ``join`` after the heal; the robot's own reports after the heal (alone, then following);
-    and the recorded swarm ids in run.rrd (none at the heal, one after the join)."""
+    ``join`` (or ``form``: it founds a swarm) after the heal; the robot's own reports after the
+    heal (alone, then in a swarm); and the recorded swarm ids in run.rrd (none at the heal,
+    one after the join)."""
     _ok(scenario)
     from swarmrt.runtime.telemetry.sink import read_rrd
 
@@ -498,8 +499,9 @@ def test_cut_robot_is_alone_during_the_cut_and_in_a_swarm_after(scenario: Scenar
     lost = [e for e in events if e["kind"] == "lost" and cut["step"] <= e["step"] <= heal["step"]
             and re.search(rf"robots \[[^\]]*\b{r}\b", e["detail"])]
     assert lost, (cut, heal, events)
-    join = [e for e in events if e["kind"] == "join" and e["step"] > heal["step"]
-            and f"robot {r} " in e["detail"]]
+    # back in a swarm: it joins one whose leader it meets, or founds one (agents.system)
+    join = [e for e in events if e["kind"] in ("join", "form") and e["step"] > heal["step"]
+            and re.match(rf"robot {r}\b", e["detail"])]
     assert join, (heal, events)
     # Its body kept working: it was never failed, and it commanded every step to the end.
     assert not [e for e in events if e["kind"] == "failed" and f"robot {r}'" in e["detail"]]
@@ -540,8 +542,9 @@ def test_every_fault_and_heal_is_an_event_in_csv_and_rrd(scenario: Scenario) -> 
               for text in row["TextLog:text"]}
     missing = [e for e in events if (e["step"], f"[{e['kind']}] {e['detail']}") not in logged]
     assert not missing, (missing, sorted(logged)[:20])
-    for kind in ("fault", "failover", "lost", "join"):
+    for kind in ("fault", "failover", "lost"):
         assert f"/events/{kind}" in rrd, sorted(rrd)
+    assert "/events/join" in rrd or "/events/form" in rrd, sorted(rrd)
 
 
 def test_status_progress_and_no_traceback_in_the_compose_output(scenario: Scenario) -> None:
