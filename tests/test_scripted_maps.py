@@ -89,8 +89,10 @@ class Scene:
     """A scripted swarm on a map, seen by real swarm agents and a real system agent."""
 
     def __init__(self, grid: GridMap, start: np.ndarray, heading: np.ndarray,
-                 swarms: list[tuple[int, list[int]]]) -> None:
-        self.cfg = from_dict({"run": {"method": "B", "robots": N, "seed": 7}})
+                 swarms: list[tuple[int, list[int]]], reform: bool = True) -> None:
+        """``reform``: whether robots left out of ``swarms`` found swarms of their own."""
+        self.cfg = from_dict({"run": {"method": "B", "robots": N, "seed": 7},
+                              "system": {"reform": reform}})
         self.world = World(grid, N, [7], self.cfg.robot, self.cfg.sensors)
         self.world.pos[0] = start
         self.world.heading[0] = heading
@@ -323,7 +325,8 @@ def test_two_small_swarms_integrate_as_soon_as_they_meet():
     keep = first + second
     for r in set(range(N)) - set(keep):  # the others out of the way, at the west end
         start[r] = (0.3 + 0.1 * (r % 5), D_CY - 0.2 + 0.1 * (r % 3))
-    scene = Scene(D_MAP, start, heading, [(0, first), (10, second)])
+    # the robots out of the way are in no swarm and stay so (they would found swarms)
+    scene = Scene(D_MAP, start, heading, [(0, first), (10, second)], reform=False)
     events = scene.run(d_script(start, 0.6), 40)
     merges = [e for e in events if e["kind"] == "merge"]
     assert len(merges) == 1
