@@ -19,6 +19,8 @@ BUILD_SCRIPT = ROOT / "deploy" / "build-images.sh"
 IMAGE = os.environ.get("SWARMRT_IMAGE") or "swarmrt:latest"
 """The image the docker tests build and run (SWARMRT_IMAGE: e.g. one tag per checkout)."""
 BUILD_TIMEOUT_S = 1800  # a cold build (debootstrap + wheel download) takes a few minutes
+HAS_VULKAN = any(Path("/usr/share/vulkan/icd.d").glob("*.json"))
+"""A Vulkan driver for the headless Rerun viewer (``make test`` installs one as root)."""
 
 
 def docker_unusable_reason() -> str | None:

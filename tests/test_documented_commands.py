@@ -33,6 +33,7 @@ import urllib.request
 from pathlib import Path
 
 import pytest
+from conftest import HAS_VULKAN
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")), ROOT / "deploy" / "README.md",
@@ -311,9 +312,6 @@ def _recipe(target: str) -> list[str]:
             for line in body.group(1).splitlines()]
 
 
-HAS_VULKAN_DRIVER = any(Path("/usr/share/vulkan/icd.d").glob("*.json"))
-
-
 def test_make_test_is_ruff_and_the_whole_suite() -> None:
     """``make test`` runs this very suite: the host packages it needs (installed when
     missing), then ruff, then pytest on all of it."""
@@ -322,7 +320,7 @@ def test_make_test_is_ruff_and_the_whole_suite() -> None:
                                f"{venv}/python -m pytest -q"]
     script = ROOT / "deploy" / "host-packages.sh"
     assert os.access(script, os.X_OK)
-    if HAS_VULKAN_DRIVER:  # already there: the script only looks, and says nothing
+    if HAS_VULKAN:  # already there: the script only looks, and says nothing
         done = subprocess.run([str(script)], capture_output=True, text=True, timeout=60)
         assert (done.returncode, done.stdout, done.stderr) == (0, "", "")
 

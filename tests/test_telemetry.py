@@ -19,6 +19,7 @@ from types import SimpleNamespace
 import numpy as np
 import pyarrow as pa
 import pytest
+from conftest import HAS_VULKAN
 from PIL import Image
 
 from swarmrt.runtime.telemetry import screenshot
@@ -475,9 +476,6 @@ def test_swarm_colours_are_stable_and_grey_when_alone() -> None:
 
 
 # ---- rendering a recording to a PNG (runtime/telemetry/screenshot.py) ------------------------
-
-HAS_VULKAN = any(Path("/usr/share/vulkan/icd.d").glob("*.json"))
-
 
 @pytest.mark.slow
 @pytest.mark.skipif(
