@@ -102,12 +102,18 @@ def processes() -> dict[int, str]:
     return procs
 
 
+def _ignore_sigint() -> None:
+    """Start with SIGINT ignored, as a shell starts a background job (``cmd &``)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 class Run:
     """One ``swarmrt up`` in a subprocess, watched over its own Zenoh session. ``tty``: its
     stderr is a terminal (a pseudo-terminal copied into the stderr file), as a person's."""
 
     def __init__(self, cfg: dict, out: Path, *args: str, env: dict | None = None,
-                 command: tuple[str, ...] = ("up",), tty: bool = False) -> None:
+                 command: tuple[str, ...] = ("up",), tty: bool = False,
+                 sigint_ignored: bool = False) -> None:
         self.cfg = cfg
         self.out = out
         out.mkdir(parents=True, exist_ok=True)
@@ -122,7 +128,8 @@ class Run:
                 [sys.executable, "-m", "swarmrt.runtime.cli", *command, "--config", str(config),
                  "--out", str(out), "--rerun", "off", *args],
                 cwd=ROOT, stdout=so, stderr=se if terminal is None else terminal.child,
-                stdin=subprocess.DEVNULL, env={**os.environ, **(env or {})})
+                stdin=subprocess.DEVNULL, env={**os.environ, **(env or {})},
+                preexec_fn=_ignore_sigint if sigint_ignored else None)
         if terminal is not None:
             terminal.follow()
         self.started = time.monotonic()
@@ -452,6 +459,20 @@ def test_ctrl_c_stops_everything_with_a_partial_result(start):
     logs = run.logs()
     no_tracebacks(logs)
     assert not [role for role, text in logs.items() if "simulator is gone" in text]
+
+
+def test_ctrl_c_stops_a_launcher_started_with_sigint_ignored(tmp_path):
+    """``swarmrt up &`` from a script starts with SIGINT ignored (and Python then leaves it
+    so); ``kill -INT`` still stops the run, with its partial result."""
+    run = Run(small_config(steps=5000), tmp_path / "run", sigint_ignored=True)
+    try:
+        run.connect()
+        run.wait_step(20)
+        run.proc.send_signal(signal.SIGINT)
+        assert run.wait(timeout=RUN_TIMEOUT) == 130, run.stderr.read_text()[-2000:]
+        assert run.result()["partial"] is True
+    finally:
+        run.stop()
 
 
 # -- exact or degraded ------------------------------------------------------------------------

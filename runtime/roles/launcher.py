@@ -31,6 +31,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 import uuid
 from dataclasses import dataclass, field
@@ -175,6 +176,7 @@ class Launcher:
         if self.keys is not None:
             info["tls"] = str(self.keys / OBSERVER)  # `swarmrt fault`'s and `status`'s
         code: int | None = None
+        _interruptible()
         try:
             self._start(self.children["router"])
             wait_listening(self.endpoint, timeout=10.0)
@@ -329,6 +331,15 @@ def _signal(proc: subprocess.Popen, sig: int) -> None:
 def _wait(proc: subprocess.Popen, timeout: float) -> None:
     with contextlib.suppress(subprocess.TimeoutExpired):
         proc.wait(timeout=timeout)
+
+
+def _interruptible() -> None:
+    """Make SIGINT (Ctrl-C, ``kill -INT``) stop the run even when this process started with
+    it ignored, as a shell starts a background job (``swarmrt up &`` in a script): it is the
+    launcher's documented way to stop a run and keep its partial result."""
+    if threading.current_thread() is threading.main_thread() \
+            and signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def warm_up(cfg: RunConfig) -> None:
