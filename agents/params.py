@@ -121,7 +121,14 @@ class SystemParams:
     leaves at least th_i robots in each part. With th_b = 10 the smallest swarm a branch
     makes (5) is one that integrates again when it meets another."""
     good_score: float = 0.55
-    """A sector whose members' mean s_m is at or above this is well scored."""
+    """A sector whose members' mean s_m is at or above this is well scored; one below it
+    is no direction to branch into."""
+    direction_needs_score: bool = True
+    """Whether each direction a swarm branches into must hold a sector where members were
+    seen moving freely (s_m >= good_score). True (the default): a swarm branches where its
+    members found two ways on. False: any open run of sectors that no member scored poorly
+    is a direction; measured and not kept, because unknown looks open (a corridor's unseen
+    sides): docs/experiments.md, "What we tried"."""
     open_score: float = 0.5
     """A sector whose mean fuzzy membership mu (VFH, Section III-C) is at or above this is
     open: by the swarm's own safety threshold th, more traversable than not."""

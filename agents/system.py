@@ -167,12 +167,20 @@ def good_directions(st: SwarmStats, p: SystemParams) -> list[list[int]]:
 
     A sector is *good* when it is open (``openness`` >= ``open_score``) and scored (members
     there whose motion has been seen) with mean s_m >= ``good_score``: members move freely
-    there and nothing blocks it. It is *bad* when it is closed, or scored below
-    ``good_score``, or lies within ``back_cone`` of the way the swarm came. An open sector
-    with no score (the leader's own path, which followers keep clear, or a place nobody has
-    moved in yet) is neither: it joins its neighbours. So open space is
-    one direction, a corridor one (ahead), a T-junction or a room with two exits two.
-    Runs are returned in sector order of their first sector.
+    there and nothing blocks it. It is *bad* when it is closed, or holds members not scored
+    (held in the swarm's core, or not seen moving yet), or lies within ``back_cone`` of the
+    way the swarm came. An open sector with no members (the leader's own path, which
+    followers keep clear, or a place nobody has moved in yet), or one scored below
+    ``good_score``, is neither: it joins its neighbours. So open space is one direction, a
+    corridor one (ahead), a T-junction or a room with two exits two. Runs are returned in
+    sector order of their first sector.
+
+    With ``direction_needs_score`` off, a sector scored below ``good_score`` is bad and every
+    other open one good: a run need not hold members who were seen moving there. In a tube
+    the followers trail behind the leader and are seldom out in both arms of a junction, so
+    this branches more; but a sector is open when no IR hit is remembered there, known or
+    not, and such swarms split in corridors, at their unseen sides (docs/experiments.md,
+    "What we tried").
     """
     if not np.isfinite(st.back):
         return []
@@ -183,6 +191,9 @@ def good_directions(st: SwarmStats, p: SystemParams) -> list[list[int]]:
     is_open = st.openness >= p.open_score
     good = is_open & scored & (scores >= p.good_score)
     bad = ~is_open | (present & ~scored) | _behind(n, st.back, p.back_cone)
+    if not p.direction_needs_score:
+        bad |= scored & (scores < p.good_score)
+        good = ~bad
     if not bad.any():
         return [list(range(n))] if good.any() else []
     start = int(np.flatnonzero(bad)[0])  # walk the circle from a bad sector
@@ -447,14 +458,16 @@ class SystemAgent:
     def _assign_directions(self, st: SwarmStats, directions: list[list[int]]
                            ) -> tuple[list[int], list[int]]:
         """(kept, branched): the swarm keeps the direction nearest its leader's heading
-        (sector 0), the new swarm takes the best-scored of the others."""
+        (sector 0), the new swarm takes the best-scored of the others (a run nobody has
+        scored yet ranks below a scored one)."""
         n = len(st.sector_scores)
 
         def off_heading(run: list[int]) -> int:
             return min(min(k, n - k) for k in run)
 
         def score(run: list[int]) -> float:
-            return float(np.nanmean(st.sector_scores[run]))
+            scores = st.sector_scores[run]
+            return float(np.nanmean(scores)) if np.isfinite(scores).any() else -np.inf
 
         keep = min(directions, key=lambda r: (off_heading(r), -score(r), r))
         others = [r for r in directions if r is not keep]
@@ -529,8 +542,9 @@ def _fmt(values: np.ndarray) -> str:
 
 
 def _describe(st: SwarmStats, run: list[int]) -> str:
-    return (f"s_m {np.nanmean(st.sector_scores[run]):.2f}, "
-            f"open {np.mean(st.openness[run]):.2f}")
+    scores = st.sector_scores[run]
+    scored = f"{np.nanmean(scores):.2f}" if np.isfinite(scores).any() else "none"
+    return f"s_m {scored}, open {np.mean(st.openness[run]):.2f}"
 
 
 def _back(st: SwarmStats) -> str:

@@ -137,6 +137,8 @@ RUN_BY: dict[str, str] = {
         "tests/test_experiment.py::test_changed_config_into_the_same_dir_is_an_error",
     "swarmrt experiment": "tests/test_experiment.py::test_smoke_writes_every_output",
     "swarmrt experiment experiments/stopped_leg.toml --workers 2": "tests/test_experiment.py::test_the_stopped_leg_experiment_runs_the_papers_p_e",
+    "swarmrt experiment experiments/open_directions.toml --workers 2":
+        "tests/test_experiment.py::test_the_open_directions_experiment_changes_b_and_not_a",
     "swarmrt calibrate --episodes 256": f"{_HERE}::test_calibrate_on_a_tiny_budget_from_the_cli",
     "swarmrt calibrate": f"{_HERE}::test_calibrate_on_a_tiny_budget_from_the_cli",
     "swarmrt study experiments/comm.toml --workers 2 --report docs/study.md":

@@ -535,3 +535,30 @@ def test_the_stopped_leg_experiment_runs_the_papers_p_e(tmp_path: Path) -> None:
 
     paper, stopped = finals(tmp_path / "plain"), finals(out)
     assert paper.keys() == stopped.keys() and paper != stopped
+
+
+def test_the_open_directions_experiment_changes_b_and_not_a(tmp_path: Path) -> None:
+    """experiments/open_directions.toml (docs/experiments.md, "What we tried") at a test's
+    scale: its runs carry direction_needs_score = false, which changes Method B's episodes
+    (it branches on open sectors alone) and leaves Method A's, which never branches, alone."""
+    config = ROOT / "experiments" / "open_directions.toml"
+    plain = tmp_path / "plain.toml"
+    plain.write_text(config.read_text().replace("direction_needs_score = false", ""))
+    runs = {}
+    for name, path in (("open", config), ("plain", plain)):
+        out = tmp_path / name
+        assert cli.main(["experiment", str(path), "--out", str(out), "--workers", "1",
+                         "--episodes", "2", "--steps", "400"]) == 0
+        text = (out / "runs.csv").read_text()
+        runs[name] = {(r["env"], r["method"], r["seed"]): (r["final_exploration_rate"],
+                                                           r["branches"])
+                      for r in csv.DictReader(io.StringIO(text))}
+    effective = json.loads((tmp_path / "open" / "experiment.json").read_text())
+    assert '"direction_needs_score": false' in json.dumps(effective)
+    assert runs["open"].keys() == runs["plain"].keys()
+    a_runs = [k for k in runs["open"] if k[1] == "A"]
+    b_runs = [k for k in runs["open"] if k[1] == "B"]
+    assert all(runs["open"][k] == runs["plain"][k] for k in a_runs)
+    assert any(runs["open"][k] != runs["plain"][k] for k in b_runs)
+    assert sum(int(runs["open"][k][1]) for k in b_runs) > sum(int(runs["plain"][k][1])
+                                                               for k in b_runs)

@@ -192,6 +192,20 @@ def test_the_way_back_is_no_direction_and_a_swarm_that_has_not_travelled_has_non
     assert good_directions(replace(junction(), back=math.nan), P) == []
 
 
+def test_without_needing_a_score_every_open_run_nobody_is_stuck_in_is_a_direction():
+    loose = replace(P, direction_needs_score=False)
+    # a corridor, its sides unseen: members only behind and in the core (sector 0 unscored)
+    unseen = stats(range(20), [-1] + [0] * 3 + [BEHIND] * 16, None, {BEHIND: 0.8})
+    assert good_directions(unseen, P) == []  # nobody seen moving out ahead: no direction
+    assert good_directions(unseen, loose) == [[1, 2], [6, 7]]  # the unseen sides
+    # a member stuck in an arm makes it no direction; one moving freely there is not needed
+    st_ = junction()
+    st_.sector_scores[ARM_R] = P.good_score - 0.01
+    assert good_directions(st_, loose) == [[ARM_L]]
+    assert good_directions(junction(good=P.good_score - 0.01), loose) == []
+    assert good_directions(replace(junction(), back=math.nan), loose) == []
+
+
 # -- branch ------------------------------------------------------------------------------------
 
 
