@@ -153,6 +153,13 @@ class SystemParams:
     does), one per decision; robots near it then join it. Without it, swarms that dissolved
     in a radio outage never form again (docs/study.md). Not in the paper, which has no
     outages; the references (random, levy, frontier) never form swarms."""
+    reform_wait: int = 40
+    """Steps a robot must have been heard, in no swarm and near no leader, at every decision,
+    before it founds a swarm: as long as a UWB contact is remembered (``contact_memory``), so
+    that a contact with a leader it had, reported late or lost in a burst, is heard first and
+    it joins instead. 0: found at the first decision (the first rule: under bursty loss with
+    a delay, robots back from a burst founded one-robot swarms that merged again a few
+    decisions later, 34 merges an episode; docs/study.md)."""
     swarm_agents: int = 4
     """Size of the swarm-agent pool: at most this many swarms exist at once. With th_b = 10,
     20 robots split in halves into at most four swarms of five."""

@@ -13,8 +13,9 @@ the rule. Ours, evaluated every ``decision_period`` steps:
 1. Maintain: a robot not heard for ``lost_after`` steps leaves its swarm; a swarm that lost
    its leader gets the best-scored member as leader. A robot in no swarm that has a UWB
    contact with a leader within ``contact_range`` joins that leader's swarm. A robot in no
-   swarm that is heard but near no leader founds a swarm of its own (``reform``; the lowest
-   such robot id, one swarm per decision, while an agent is free and the swarm cap allows):
+   swarm that is heard but has been near no leader at every decision for ``reform_wait``
+   steps founds a swarm of its own (``reform``; the lowest such robot id, one swarm per
+   decision, while an agent is free and the swarm cap allows):
    after a radio outage has dissolved every swarm, swarms form again around whoever is heard
    first, and robots near them join.
 2. Integrate (Method B): a swarm that meets another — their leaders in UWB contact within
@@ -233,6 +234,8 @@ class SystemAgent:
     """(th_b, th_i) of the current decision."""
     reform: bool = True
     """Whether robots in no swarm found swarms (``params.reform``; never without a formation)."""
+    alone_since: dict[int, int] = field(default_factory=dict)
+    """Robots heard, in no swarm and near no leader at every decision since this step."""
 
     def __post_init__(self) -> None:
         self.thresholds = (self.params.th_b, self.params.th_i)
@@ -339,8 +342,10 @@ class SystemAgent:
                 alone.remove(rid)
                 new.append(Event(t, "join", s.sid, f"robot {rid} in UWB contact with leader "
                                  f"{s.leader} joined swarm {s.sid}"))
-        if alone:  # joining first; then the lowest robot still alone may found a swarm
-            self._found(t, alone[0], new)
+        self.alone_since = {rid: self.alone_since.get(rid, t) for rid in alone}
+        waited = [rid for rid in alone if t - self.alone_since[rid] >= self.params.reform_wait]
+        if waited:  # joining first; then the lowest robot alone long enough may found a swarm
+            self._found(t, waited[0], new)
 
     def _found(self, t: int, rid: int, new: list[Event]) -> None:
         """Robot ``rid``, heard and in no swarm, near no leader, founds a swarm (``reform``)."""
@@ -351,6 +356,7 @@ class SystemAgent:
         sid = self.next_id
         self.next_id += 1
         self.swarms[sid] = Swarm(sid, rid, [rid], agent)
+        self.alone_since.pop(rid, None)
         new.append(Event(t, "form", sid, f"robot {rid}, heard but in no swarm and near no "
                          f"leader, founds swarm {sid} (swarm agent {agent})"))
 

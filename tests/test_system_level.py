@@ -481,7 +481,11 @@ def test_after_every_swarm_dissolved_one_forms_per_decision_and_robots_join_it()
     c.heard[:] = 0  # a radio outage: nobody heard for longer than lost_after
     t = P.lost_after + 2 * T
     assert [e.kind for e in a.step(t, c, {})] == ["lost", "dissolve"] and a.swarms == {}
-    t += T  # the radio is back: everyone is heard again
+    back = t + T  # the radio is back: everyone is heard again, and alone
+    for t in range(back, back + P.reform_wait, T):  # a contact may yet be heard: wait
+        c.heard[:] = t - 1
+        assert a.step(t, c, {}) == [] and a.swarms == {}
+    t = back + P.reform_wait
     c.heard[:] = t - 1
     events = a.step(t, c, {})
     assert [(e.kind, e.swarm) for e in events] == [("form", 1)]  # one swarm, a fresh id
@@ -494,14 +498,42 @@ def test_after_every_swarm_dissolved_one_forms_per_decision_and_robots_join_it()
     assert table(a) == {1: (0, [0, 5]), 2: (1, [1])}  # robot 1, the lowest in no swarm
 
 
+def test_a_robot_back_from_a_burst_joins_when_its_late_contact_arrives_instead_of_founding():
+    a = forming([(0, 0, list(range(N_ROBOTS)))])
+    t = P.lost_after + 2 * T
+    c = heard(t)
+    c.heard[7] = 0  # robot 7's reports were lost in a burst
+    assert [e.kind for e in a.step(t, c, {})] == ["lost"] and 7 not in a.swarms[0].members
+    lost_at = t
+    for t in range(lost_at + T, lost_at + P.reform_wait, T):  # heard, near no leader yet
+        c.heard[:] = t - 1
+        assert a.step(t, c, {}) == []
+    t = lost_at + P.reform_wait
+    contact(c, 7, 0, t - 15, 0.6)  # its contact with its old leader arrives, late
+    c.heard[:] = t - 1
+    assert [e.kind for e in a.step(t, c, {})] == ["join"] and 7 in a.swarms[0].members
+    # without the wait, it founded a one-robot swarm at once (to merge again later)
+    eager = forming([(0, 0, list(range(N_ROBOTS)))], params=replace(P, reform_wait=0))
+    t = P.lost_after + 2 * T
+    c = heard(t)
+    c.heard[7] = 0
+    eager.step(t, c, {})
+    c.heard[:] = t + T - 1
+    assert [e.kind for e in eager.step(t + T, c, {})] == ["form"]
+
+
 def test_swarms_form_only_up_to_the_cap_and_not_in_method_a_beside_a_swarm():
     a = forming([(0, 0, list(range(10)))], params=replace(P, branching=False))
-    c = heard(2 * T)
-    a.step(2 * T, c, {})
-    assert sorted(a.swarms) == [0]  # Method A: one swarm at most; robots 10-19 stay alone
     b = forming([(k, 4 * k, [4 * k]) for k in range(P.swarm_agents)])
-    b.step(2 * T, heard(2 * T), {})
+    for t in range(2 * T, 2 * T + P.reform_wait + 3 * T, T):
+        a.step(t, heard(t), {})
+        b.step(t, heard(t), {})
+    assert sorted(a.swarms) == [0]  # Method A: one swarm at most; robots 10-19 stay alone
     assert len(b.swarms) == P.swarm_agents
+    c = forming([(0, 0, list(range(10)))])
+    for t in range(2 * T, 2 * T + P.reform_wait + 3 * T, T):
+        c.step(t, heard(t), {})
+    assert len(c.swarms) == P.swarm_agents  # Method B: swarms form up to the cap
 
 
 def test_without_reform_a_dissolved_swarm_never_forms_again():
