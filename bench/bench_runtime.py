@@ -4,7 +4,9 @@
    receive path: ZenohBus callback -> queue -> the role's thread in Node.wait; decoded,
    validated, re-encoded and published by the echo) vs raw zenoh-python echoing bytes on its
    callback thread, in two processes taking turns in blocks (``Pinger`` of bench_transport.py).
-   Goal <= 1.25x.
+   Goal <= 1.25x. Two more variants split the difference: raw bytes echoed from a Python
+   thread the callback hands them to by a queue (the handoff), and the same thread decoding
+   and re-encoding the report, decoded again at the pinger (the codec); the rest is the node.
 2. The in-run reference: a minimal lockstep with empty logic over its own router (a sim, N
    robot processes, one swarm agent; zenoh-python, msgpack, no validation), its steps/s and
    its CPU per step (every process and the router), at N = 20 and N = 100.
@@ -31,6 +33,7 @@ import contextlib
 import json
 import multiprocessing
 import os
+import queue
 import shutil
 import signal
 import subprocess
@@ -429,6 +432,8 @@ def minimal_lockstep(robots: int, steps: int, warm: int = 50) -> dict[str, Any]:
 
 KEYS = Keys("bench")
 RAW_PING, RAW_PONG = KEYS.telemetry("raw/ping"), KEYS.telemetry("raw/pong")
+HAND_PING, HAND_PONG = KEYS.telemetry("handoff/ping"), KEYS.telemetry("handoff/pong")
+CODEC_PING, CODEC_PONG = KEYS.telemetry("codec/ping"), KEYS.telemetry("codec/pong")
 BUS_PING, BUS_PONG = KEYS.report(0), KEYS.report(1)
 
 
@@ -447,6 +452,8 @@ def pong(endpoint: str, stop: Any) -> None:
     session = _session(endpoint)
     raw_pub = session.declare_publisher(RAW_PONG)
     session.declare_subscriber(RAW_PING, lambda sample: raw_pub.put(sample.payload))
+    _handoff_echo(session, stop, HAND_PING, HAND_PONG, codec_too=False)
+    _handoff_echo(session, stop, CODEC_PING, CODEC_PONG, codec_too=True)
     node = _node(endpoint, "pong")
     node.on(BUS_PING, lambda _k, p: node.bus.publish(
         BUS_PONG, codec.encode("report", **_fields(codec.decode(p, "report")))))
@@ -454,6 +461,27 @@ def pong(endpoint: str, stop: Any) -> None:
         node.pump(0.1)
     node.close(send_stats=False)
     session.close()
+
+
+def _handoff_echo(session: Any, stop: Any, ping: str, pong: str, codec_too: bool) -> None:
+    """Echo pings on ``ping`` to ``pong`` from a Python thread of their own, handed over from
+    zenoh's callback thread by a queue, as the node's receive path hands a message to a
+    role's thread: raw zenoh-python plus one thread wake-up at the echo; ``codec_too``: the
+    thread also decodes and re-encodes the report, as the runtime's echo does."""
+    inbox: queue.SimpleQueue = queue.SimpleQueue()
+    pub = session.declare_publisher(pong)
+    session.declare_subscriber(ping, lambda sample: inbox.put(sample.payload.to_bytes()))
+
+    def echo(payload: bytes) -> bytes:
+        return codec.encode("report", **_fields(codec.decode(payload, "report")))
+
+    def relay() -> None:
+        while not stop.is_set():
+            with contextlib.suppress(queue.Empty):
+                payload = inbox.get(timeout=0.1)
+                pub.put(echo(payload) if codec_too else payload)
+
+    threading.Thread(target=relay, daemon=True).start()
 
 
 class NodePinger:
@@ -493,8 +521,21 @@ def ping(endpoint: str, n: int, out: Any) -> None:
     raw_got, payload = threading.Event(), codec.encode("report", **REPORT)
     session.declare_subscriber(RAW_PONG, lambda _s: raw_got.set())
     raw_pub = session.declare_publisher(RAW_PING)
+    hand_got, codec_got = threading.Event(), threading.Event()
+    session.declare_subscriber(HAND_PONG, lambda _s: hand_got.set())
+    hand_pub = session.declare_publisher(HAND_PING)
+
+    def on_codec_pong(sample: Any) -> None:
+        codec.decode(sample.payload.to_bytes(), "report")
+        codec_got.set()
+
+    session.declare_subscriber(CODEC_PONG, on_codec_pong)
+    codec_pub = session.declare_publisher(CODEC_PING)
     node = _node(endpoint, "ping")
-    pingers = {"raw": Pinger(lambda: raw_pub.put(payload), raw_got), "bus": NodePinger(node)}
+    pingers = {"raw": Pinger(lambda: raw_pub.put(payload), raw_got),
+               "handoff": Pinger(lambda: hand_pub.put(payload), hand_got),
+               "codec": Pinger(lambda: codec_pub.put(payload), codec_got),
+               "bus": NodePinger(node)}
     out.put(measure(pingers, n, drain=lambda: node.pump(0.0)))
     node.close(send_stats=False)
     session.close()
@@ -509,6 +550,9 @@ def round_trip(n: int) -> dict[str, float]:
             round(float(x), 1) for x in np.percentile(values, [50, 99]))
     fig["ratio_p50"] = round(fig["bus_p50_us"] / fig["raw_p50_us"], 2)
     fig["ratio_p99"] = round(fig["bus_p99_us"] / fig["raw_p99_us"], 2)
+    fig["handoff_extra_p50_us"] = round(fig["handoff_p50_us"] - fig["raw_p50_us"], 1)
+    fig["codec_extra_p50_us"] = round(fig["codec_p50_us"] - fig["handoff_p50_us"], 1)
+    fig["node_extra_p50_us"] = round(fig["bus_p50_us"] - fig["codec_p50_us"], 1)
     start = time.perf_counter()
     for _ in range(5000):
         codec.decode(codec.encode("report", **REPORT), "report")
@@ -602,6 +646,11 @@ def main() -> None:
           f"{rt['raw_p50_us']} us, p99 {rt['raw_p99_us']} us; ratio x{rt['ratio_p50']} (p50), "
           f"x{rt['ratio_p99']} (p99) - goal <= 1.25; codec encode+decode {rt['codec_us']} us; "
           f"load {rt['load']}")
+    print(f"  the runtime's extra p50, step by step: the echo's thread handoff (raw bytes "
+          f"handed to a Python thread by a queue, p50 {rt['handoff_p50_us']} us) "
+          f"{rt['handoff_extra_p50_us']} us; the codec at both ends (p50 {rt['codec_p50_us']} "
+          f"us) {rt['codec_extra_p50_us']} us more; the node (its receive path and checks on "
+          f"both ends, its wait at the pinger) {rt['node_extra_p50_us']} us more")
     sizes = [(20, args.steps, 250)] + ([] if args.skip_big else [(100, args.big_steps, 30)])
     refs, runs = {}, {}
     for robots, steps, goal in sizes:
