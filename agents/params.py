@@ -159,7 +159,8 @@ class SystemParams:
     that a contact with a leader it had, reported late or lost in a burst, is heard first and
     it joins instead. 0: found at the first decision (the first rule: under bursty loss with
     a delay, robots back from a burst founded one-robot swarms that merged again a few
-    decisions later, 34 merges an episode; docs/study.md)."""
+    decisions later, 33 merges an episode at loss 0.5 in bursts with delay 20 in
+    Environment B; README.md, the study)."""
     swarm_agents: int = 4
     """Size of the swarm-agent pool: at most this many swarms exist at once. With th_b = 10,
     20 robots split in halves into at most four swarms of five."""
