@@ -356,7 +356,6 @@ class SystemAgent:
         sid = self.next_id
         self.next_id += 1
         self.swarms[sid] = Swarm(sid, rid, [rid], agent)
-        self.alone_since.pop(rid, None)
         new.append(Event(t, "form", sid, f"robot {rid}, heard but in no swarm and near no "
                          f"leader, founds swarm {sid} (swarm agent {agent})"))
 
@@ -472,8 +471,8 @@ class SystemAgent:
             return min(min(k, n - k) for k in run)
 
         def score(run: list[int]) -> float:
-            scores = st.sector_scores[run]
-            return float(np.nanmean(scores)) if np.isfinite(scores).any() else -np.inf
+            mean = _run_score(st, run)
+            return -np.inf if np.isnan(mean) else mean
 
         keep = min(directions, key=lambda r: (off_heading(r), -score(r), r))
         others = [r for r in directions if r is not keep]
@@ -547,9 +546,15 @@ def _fmt(values: np.ndarray) -> str:
     return "[" + " ".join("-" if not np.isfinite(v) else f"{v:.1f}" for v in values) + "]"
 
 
-def _describe(st: SwarmStats, run: list[int]) -> str:
+def _run_score(st: SwarmStats, run: list[int]) -> float:
+    """The mean s_m of a run's scored sectors; NaN when none of them is scored."""
     scores = st.sector_scores[run]
-    scored = f"{np.nanmean(scores):.2f}" if np.isfinite(scores).any() else "none"
+    return float(np.nanmean(scores)) if np.isfinite(scores).any() else np.nan
+
+
+def _describe(st: SwarmStats, run: list[int]) -> str:
+    mean = _run_score(st, run)
+    scored = "none" if np.isnan(mean) else f"{mean:.2f}"
     return f"s_m {scored}, open {np.mean(st.openness[run]):.2f}"
 
 

@@ -441,6 +441,11 @@ def _fields(msg: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in msg.items() if k not in ("v", "type")}
 
 
+def _echo_report(payload: bytes) -> bytes:
+    """A report decoded and validated, then encoded again, as a role echoes it."""
+    return codec.encode("report", **_fields(codec.decode(payload, "report")))
+
+
 def _node(endpoint: str, name: str) -> Node:
     return Node(name, "bench", load_config(), body=endpoint)
 
@@ -455,8 +460,7 @@ def pong(endpoint: str, stop: Any) -> None:
     _handoff_echo(session, stop, HAND_PING, HAND_PONG, codec_too=False)
     _handoff_echo(session, stop, CODEC_PING, CODEC_PONG, codec_too=True)
     node = _node(endpoint, "pong")
-    node.on(BUS_PING, lambda _k, p: node.bus.publish(
-        BUS_PONG, codec.encode("report", **_fields(codec.decode(p, "report")))))
+    node.on(BUS_PING, lambda _k, p: node.bus.publish(BUS_PONG, _echo_report(p)))
     while not stop.is_set():
         node.pump(0.1)
     node.close(send_stats=False)
@@ -472,14 +476,11 @@ def _handoff_echo(session: Any, stop: Any, ping: str, pong: str, codec_too: bool
     pub = session.declare_publisher(pong)
     session.declare_subscriber(ping, lambda sample: inbox.put(sample.payload.to_bytes()))
 
-    def echo(payload: bytes) -> bytes:
-        return codec.encode("report", **_fields(codec.decode(payload, "report")))
-
     def relay() -> None:
         while not stop.is_set():
             with contextlib.suppress(queue.Empty):
                 payload = inbox.get(timeout=0.1)
-                pub.put(echo(payload) if codec_too else payload)
+                pub.put(_echo_report(payload) if codec_too else payload)
 
     threading.Thread(target=relay, daemon=True).start()
 
