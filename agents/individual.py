@@ -351,7 +351,8 @@ def robot_step(t, seeds, rids, ir, collided, uwb_target, uwb_range, uwb_bearing,
         mode = role[i] if radio_age[i] <= lim.radio_patience else ALONE
         lo, hi = nbr_ptr[i], nbr_ptr[i + 1]
         stopped = collided[i] or (not np.isnan(ir[i]) and ir[i] < lim.stop_distance)
-        wait = (mode == LEADER and state.plan_drive[i] > 0.0 and stopped
+        driving_next = state.plan_drive[i] > 0.0 and state.plan_turn[i] == 0.0
+        wait = (mode == LEADER and driving_next and stopped
                 and state.waited[i] < lim.yield_wait and member_ahead(nbr_xy, lo, hi, lim))
         state.waited[i] = state.waited[i] + 1 if wait else 0
         if collided[i] and not wait:

@@ -52,7 +52,7 @@ class RunSection:
     """Environment: A, B, C, cave:SEED, or a map file (.yaml ROS map_server, .png)."""
     robots: int = 20
     """Number of robots (the paper: 20)."""
-    steps: int = 999
+    steps: int = 956
     """Episode length T in steps when a config names none: the paper's rule (Method A's median
     R(T) in the middle of 50-60% in Environment A), `swarmrt calibrate --episodes 256` on the
     current dynamics, as experiments/paper.toml (docs/experiments.md). The first milestone's

@@ -344,6 +344,21 @@ def test_a_leader_waits_for_a_member_in_its_way_then_gives_up():
     assert member_ahead(member, 0, 1, LIM)
 
 
+def test_a_leader_turns_away_from_a_member_ahead_without_waiting_for_it():
+    """The member ahead of the leader's current heading is no reason to wait: the leader still
+    has to turn to its new heading, and drives after (our first reading waited yield_wait
+    steps before each 45 degrees of the turn, 12 of a 22-step decision in a crowded corner)."""
+    bots = leader_bot()
+    bots.lists = lambda: (np.array([0, 1]), np.array([[0.09, 0.0]]))
+    bots.ir[0] = 0.01  # the member, straight ahead
+    bots.step(0)
+    bots.cmd.update(heading=np.array([math.pi / 2]), leg=np.array([0.2]), answers=np.array([0]),
+                    age=np.array([1]))
+    kinds = [int(bots.step(t)["kind"][0]) for t in range(1, 3)]
+    assert kinds == [ROTATE, ROTATE]
+    assert bots.state.waited[0] == 0 and bots.state.plan_turn[0] == 0.0
+
+
 def test_a_leader_stops_at_once_at_a_wall():
     bots = leader_bot()
     bots.step(0)

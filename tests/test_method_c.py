@@ -196,7 +196,7 @@ def test_the_shipped_policy_is_a_trained_one_for_these_features():
     ident = policy_identity()
     assert ident["shipped"] and ident["file"] == str(SHIPPED)
     assert ident["trained_on"] == "C" and ident["episodes"] > 0 and ident["env_steps"] > 0
-    assert policy.meta["config"]["train"]["episode_steps"] == 999  # the experiments' T
+    assert policy.meta["config"]["train"]["episode_steps"] == 956  # the experiments' T
 
 
 @pytest.mark.slow

@@ -220,12 +220,14 @@ def test_a_rule_that_never_acts_changes_nothing(method_b_fast):
 
 
 def test_fast_equals_inproc_with_the_geometry_radio_in_a_cave():
-    cfg = config("B", env="C", impairment=[{"geometry": {}}, {"loss": 0.05}])
-    runner = inproc_runner(cfg, 1100)
-    a = fast(cfg, 1100)[0]
+    # seed 6: the swarm goes deep enough into the tube that robots lose the base station
+    # (from step 510), which is what this test is about
+    cfg = config("B", env="C", seed=6, impairment=[{"geometry": {}}, {"loss": 0.05}])
+    runner = inproc_runner(cfg, 700)
+    a = fast(cfg, 700)[0]
     assert_same(a, runner.record)
     assert_same_links(a, runner)
-    assert "lost" in kinds(a)  # deep in the tube, robots lose the base station
+    assert "lost" in kinds(a)
 
 
 # -- the random-walk reference ------------------------------------------------------------------

@@ -186,7 +186,7 @@ def test_the_full_study_config_is_the_issues_grid():
     study = load_study(ROOT / "experiments" / "comm.toml")
     assert study.loss == (0.0, 0.1, 0.3, 0.5, 0.7, 0.9) and study.delay == (0, 2, 5, 10, 20)
     assert study.bursty == (False, True) and study.envs == ("B", "C")
-    assert study.methods == ("A", "B", "C") and study.episodes >= 20 and study.steps == 999
+    assert study.methods == ("A", "B", "C") and study.episodes >= 20 and study.steps == 956
     slugs = [c.slug for c in study.conditions()]
     assert len(slugs) == len(set(slugs)) == 6 * 5 * 2 - 5 + len(study.scenarios)
     assert set(study.windows()) == {"agent-cut", "robot-cut", "radio-down", "swarm-split"}

@@ -63,7 +63,7 @@ class TrainSection:
     """Environment of the training episodes (A, B, C, cave:SEED or a map file)."""
     robots: int = 20
     """Robots per world."""
-    episode_steps: int = 999
+    episode_steps: int = 956
     """Steps per training episode (the experiments' T, `[run] steps`' default)."""
     out: str = "results/method_c"
     """Output directory: curve.csv, curve.png, checkpoint.pt, policy.npz."""
