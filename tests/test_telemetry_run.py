@@ -17,9 +17,10 @@ from swarmrt.runtime.telemetry.sink import read_rrd
 
 RERUN_CLI = Path(sys.executable).with_name("rerun")
 STEPS = 120
-SEED = 4
+SEED = 17
 """A seed whose swarm meets a junction early (a branch at step 90 in Environment A): Method B
-branches where the environment branches, so most seeds do not within 120 steps."""
+branches where the environment branches, so most seeds do not within 120 steps (of seeds
+0..63, only this one does within 100)."""
 
 
 @pytest.fixture(scope="module", autouse=True)
