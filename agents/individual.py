@@ -14,8 +14,8 @@ from UWB, and its swarm-mates' leader-frame positions from its swarm agent's bro
   length (0: hold, let the swarm gather); the leader turns to it and drives the leg. A drive
   stopped by one of its own members (:func:`member_ahead`) waits for it to step aside, for at
   most ``yield_wait`` steps, once the turn is done (a member ahead of the old heading is no
-  reason to wait: our first reading waited before each part of the turn). Without any swarm command for ``leader_patience`` steps it walks
-  on its own.
+  reason to wait: our first reading waited before each part of the turn). Without any swarm
+  command for ``leader_patience`` steps it walks on its own.
 
 The paper says PDC "suppresses congestion in high-density regions" and keeps the swarm
 cohesive; it gives no radii. Our first reading (a fixed 0.6 m cohesion radius, followers that
