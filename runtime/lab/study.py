@@ -736,6 +736,7 @@ def estimate_sweep(study: Study, workers: int = 2, fraction: float = 0.1,
     return {"classes": len(classes), "runs": len(study.cells()) * study.episodes,
             "world_steps": len(study.cells()) * study.episodes * study.steps,
             "workers": workers, "fraction": fraction, "batch": width,
-            "estimated_seconds": round(estimated, 1),
+            # three significant digits: a tiny study's estimate is well under 0.1 s
+            "estimated_seconds": float(f"{estimated:.3g}"),
             "timing_seconds": round(time.perf_counter() - started, 1),
             "episode_seconds": {n: round(v, 3) for n, v in seconds.items()}}
