@@ -5,14 +5,18 @@ system-level policy pi_s maps the system agent's state s_u to a_u = (th_b, th_i)
 thresholds the branch / integrate rule uses at that decision (Section IV: "the System Agent
 learns the threshold parameters for branching and merging"); the swarm-level policy pi_w,
 shared by every swarm agent, maps (s_l, a_u) to a_l = (th, k_e, k_c), the parameters of the
-VFH + fuzzy heading choice. The states are :mod:`swarmrt.agents.features`.
+VFH + fuzzy heading choice. The states are :mod:`swarmrt.agents.features`. pi_s may instead
+be discrete, eq. 7 as written: a_u in {maintain, branch, integrate}
+(:data:`swarmrt.agents.system.DIRECTIVES`), and the rule then only says how (which swarm,
+which members, which way); the config's th_b and th_i stay.
 
 Training happens in torch (:mod:`swarmrt.runtime.learn`); what runs an episode never imports
 torch. The trained actors are exported to a small ``.npz`` and evaluated here with numpy:
 
 - each level is an MLP with two tanh hidden layers and a linear output (the shape of
   :func:`swarmrt.runtime.learn.a2c.mlp`); the deployed action is the Gaussian's mean (no
-  sampling at run time), clipped to [-1, 1] and mapped affinely onto the level's bounds;
+  sampling at run time), clipped to [-1, 1] and mapped affinely onto the level's bounds, or
+  for a discrete pi_s the index of its largest logit (the first of equals, as torch's argmax);
 - a matrix product is summed input by input in a fixed order (:func:`_dense`), not by BLAS,
   whose blocking and so rounding depend on the batch size: a swarm agent evaluating its one
   swarm gets bit for bit the numbers the fast path gets in a batch of hundreds, which keeps
@@ -20,8 +24,9 @@ torch. The trained actors are exported to a small ``.npz`` and evaluated here wi
 
 File format (``FORMAT``): per level ``{level}/w{i}``, ``{level}/b{i}`` (torch's (out, in)
 layout, i = 0, 1, 2), ``{level}/low`` and ``{level}/high`` (action bounds in real units),
-``{level}/features`` (the feature names the actor was trained on, checked on load), and
-``meta``, a JSON string (how it was trained).
+``{level}/features`` (the feature names the actor was trained on, checked on load),
+``system/kind`` (``thresholds``, or ``eq7`` for a discrete pi_s; absent in files from
+before it: ``thresholds``), and ``meta``, a JSON string (how it was trained).
 """
 
 from __future__ import annotations
@@ -36,6 +41,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 
 from swarmrt.agents.features import swarm_feature_names, system_feature_names
+from swarmrt.agents.system import DIRECTIVES
 
 if TYPE_CHECKING:
     from swarmrt.runtime.config import RunConfig
@@ -46,6 +52,9 @@ SYSTEM_ACTIONS = ("th_b", "th_i")
 """pi_s's action, in this order."""
 SWARM_ACTIONS = ("th", "k_e", "k_c")
 """pi_w's action, in this order."""
+SYSTEM_KINDS = ("thresholds", "eq7")
+"""pi_s's action: the thresholds (th_b, th_i), or eq. 7's discrete branch / integrate /
+maintain (:data:`swarmrt.agents.system.DIRECTIVES`)."""
 
 
 class PolicyError(ValueError):
@@ -70,6 +79,9 @@ class Actor:
     low: np.ndarray
     high: np.ndarray
     features: tuple[str, ...]
+    kind: str = "thresholds"
+    """pi_s's kind (:data:`SYSTEM_KINDS`; pi_w is always a Gaussian): ``eq7`` chooses among
+    :data:`DIRECTIVES`, every other actor outputs a Gaussian's mean."""
 
     def raw(self, obs: np.ndarray) -> np.ndarray:
         """The MLP's output (the Gaussian's mean), shape (batch, actions)."""
@@ -85,7 +97,10 @@ class Actor:
         return x
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        """The action in real units: the mean, clipped to [-1, 1], mapped onto [low, high]."""
+        """The action in real units: the mean, clipped to [-1, 1], mapped onto [low, high];
+        for ``eq7``, the index of the largest logit, shape (batch, 1)."""
+        if self.kind == "eq7":
+            return np.argmax(self.raw(obs), axis=1)[:, None].astype(np.float64)
         return scale_action(self.raw(obs), self.low, self.high)
 
 
@@ -100,6 +115,18 @@ def thresholds_of(action: np.ndarray) -> tuple[int, int]:
     th_b = max(int(np.rint(action[0])), 2)
     th_i = min(max(int(np.rint(action[1])), 0), th_b - 1)
     return th_b, th_i
+
+
+def system_choice(action: np.ndarray) -> tuple[tuple[int, int] | None, str | None]:
+    """(thresholds, directive) of one row of pi_s's action: (th_b, th_i) and None from a
+    threshold action, or None and eq. 7's directive from a discrete one (its index)."""
+    a = np.asarray(action, dtype=np.float64).reshape(-1)
+    if a.shape == (1,):
+        k = int(a[0])
+        if not 0 <= k < len(DIRECTIVES) or k != a[0]:
+            raise PolicyError(f"eq. 7's action is an index into {DIRECTIVES}, got {a[0]!r}")
+        return None, DIRECTIVES[k]
+    return thresholds_of(a), None
 
 
 def system_decision(t: int, period: int) -> bool:
@@ -120,7 +147,8 @@ class Decider(Protocol):
     """
 
     def decide_system(self, obs: np.ndarray) -> np.ndarray:
-        """a_u = (th_b, th_i) per row of system states, shape (batch, 2)."""
+        """a_u = (th_b, th_i) per row of system states, shape (batch, 2); or eq. 7's
+        directive as an index into :data:`DIRECTIVES`, shape (batch, 1)."""
         ...
 
     def decide_swarm(self, obs: np.ndarray, worlds: np.ndarray) -> np.ndarray:
@@ -201,6 +229,7 @@ def save_policy(path: str | Path, actors: dict[str, dict[str, Any]], meta: dict[
         arrays[f"{level}/low"] = np.asarray(a["low"], dtype=np.float64)
         arrays[f"{level}/high"] = np.asarray(a["high"], dtype=np.float64)
         arrays[f"{level}/features"] = np.array(list(a["features"]))
+    arrays["system/kind"] = np.array(actors["system"].get("kind", "thresholds"))
     path.parent.mkdir(parents=True, exist_ok=True)
     with path.open("wb") as f:
         np.savez_compressed(f, **arrays)
@@ -239,7 +268,13 @@ def _actor(data: Any, level: str, features: tuple[str, ...], path: Path) -> Acto
     if names != tuple(features):
         raise PolicyError(f"policy file {path}: its {level} policy was trained on features "
                           f"{list(names)}, this version computes {list(features)}; retrain it")
-    n_actions = len(SYSTEM_ACTIONS if level == "system" else SWARM_ACTIONS)
+    kind = str(data["system/kind"]) if level == "system" and "system/kind" in data.files \
+        else "thresholds"
+    if kind not in SYSTEM_KINDS:
+        raise PolicyError(f"policy file {path}: system/kind must be one of {SYSTEM_KINDS}, "
+                          f"got {kind!r}")
+    n_actions = len(DIRECTIVES) if kind == "eq7" else \
+        len(SYSTEM_ACTIONS if level == "system" else SWARM_ACTIONS)
     n_in = len(features)
     for w, b in zip(weights, biases, strict=True):
         if w.ndim != 2 or w.shape[1] != n_in or b.shape != (w.shape[0],):
@@ -252,4 +287,4 @@ def _actor(data: Any, level: str, features: tuple[str, ...], path: Path) -> Acto
         raise PolicyError(f"policy file {path}: {level} action bounds are not ordered and finite")
     if not all(np.all(np.isfinite(a)) for a in (*weights, *biases)):
         raise PolicyError(f"policy file {path}: {level} weights are not finite")
-    return Actor(weights, biases, low, high, names)
+    return Actor(weights, biases, low, high, names, kind)

@@ -25,7 +25,7 @@ from swarmrt.agents.features import (
 from swarmrt.agents.individual import ALONE, FOLLOWER, LEADER, RobotState, robot_step
 from swarmrt.agents.kernel_params import robot_limits, swarm_limits, vfh_defaults
 from swarmrt.agents.lists import csr, neighbour_lists
-from swarmrt.agents.policy import policy_for, swarm_decision, system_decision, thresholds_of
+from swarmrt.agents.policy import policy_for, swarm_decision, system_choice, system_decision
 from swarmrt.agents.swarm import SwarmMemory, swarm_step
 from swarmrt.agents.system import Contacts, SwarmStats, SystemAgent
 
@@ -286,15 +286,16 @@ class SystemAgentRole:
                                      np.array([r["odom_value"] for r in fresh]),
                                      np.array([r["collided"] for r in fresh]))
         swarm_stats = {sid: _stats(m) for sid, m in stats.items()}
-        decided = None
+        decided = (None, None)
         if self.policy is not None and system_decision(t, self.cfg.system.decision_period):
             decided = self._decide(t, swarm_stats)
-        events = self.agent.step(t, self.contacts, swarm_stats, live_agents, decided)
+        events = self.agent.step(t, self.contacts, swarm_stats, live_agents, *decided)
         return {"step": t, "swarms": self.agent.plan(), "events": [e.as_dict() for e in events],
                 "thresholds": None if self.policy is None else list(self.agent.thresholds)}
 
-    def _decide(self, t: int, stats: dict[int, SwarmStats]) -> tuple[int, int]:
-        """pi_s's (th_b, th_i) for the decision at step t (Method C)."""
+    def _decide(self, t: int, stats: dict[int, SwarmStats]
+                ) -> tuple[tuple[int, int] | None, str | None]:
+        """pi_s's (thresholds, directive) for the decision at step t (Method C)."""
         cfg = self.cfg
         area = self.coverage.area(slice(None))
         gain = progress_gain(area, self.area_before, cfg.system.decision_period,
@@ -302,7 +303,7 @@ class SystemAgentRole:
         self.area_before = area
         obs = system_features(self.agent, t, cfg.run.steps, self.contacts, stats, area, gain,
                               self.agent.thresholds)
-        return thresholds_of(self.policy.decide_system(obs[None, :])[0])
+        return system_choice(self.policy.decide_system(obs[None, :])[0])
 
 
 def _resume_entries(reports: dict[int, Message], live: set[int]) -> list[Message]:

@@ -37,6 +37,15 @@ cave branches. Swarms involved in a branch or merge do not restructure again for
 action at this decision (``thresholds`` of :meth:`SystemAgent.step`). Every change is an
 :class:`Event` with its step and reason (the sectors and their scores).
 
+Method C may instead choose eq. 7's action itself (``directive`` of :meth:`SystemAgent.step`,
+one of :data:`DIRECTIVES`): the policy then decides *whether* to restructure and the rule
+*how*. ``maintain``: no branch or merge at this decision. ``branch``: the largest swarm that
+may (c_r >= th_b, out of its cooldown, a free agent) splits toward its good directions, or,
+if fewer than two are scored, its open ones (``direction_needs_score`` off): the policy
+takes on the evidence the rule would wait for. ``integrate``: the smallest swarm whose
+leader is in contact with another leader merges into that swarm, whatever its size. One
+change per decision; the config's th_b and th_i still bound the sizes.
+
 Each swarm is served by one agent of a pool of ``swarm_agents`` + 1 swarm-agent processes
 (one standby); the plan names it. A branch needs a free live agent and fewer than
 ``swarm_agents`` swarms. When a swarm's agent is gone (its process died), the lowest free live
@@ -45,11 +54,14 @@ agent, the standby included, takes the swarm over at once (a ``failover`` event)
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from swarmrt.agents.params import SystemParams
+
+DIRECTIVES = ("maintain", "branch", "integrate")
+"""Eq. 7's system action a_u, in the order of the discrete policy's outputs."""
 
 
 @dataclass
@@ -253,12 +265,17 @@ class SystemAgent:
 
     def step(self, t: int, contacts: Contacts, stats: dict[int, SwarmStats],
              live_agents: set[int] | None = None,
-             thresholds: tuple[int, int] | None = None) -> list[Event]:
+             thresholds: tuple[int, int] | None = None,
+             directive: str | None = None) -> list[Event]:
         """Decide at step t; returns this step's events (also appended to ``events``).
 
         ``live_agents``: the pool agents alive now (default: the whole pool);
-        ``thresholds``: (th_b, th_i) for this decision (default: the config's).
+        ``thresholds``: (th_b, th_i) for this decision (default: the config's);
+        ``directive``: eq. 7's action chosen by a policy (one of :data:`DIRECTIVES`), which
+        replaces the rule's when and keeps its how (module docstring); None: the rule.
         """
+        if directive is not None and directive not in DIRECTIVES:
+            raise ValueError(f"directive must be one of {DIRECTIVES}, got {directive!r}")
         live = set(range(self.params.swarm_agents)) if live_agents is None else live_agents
         new: list[Event] = []
         self._failover(t, live, new)
@@ -269,9 +286,13 @@ class SystemAgent:
         self.thresholds = (self.params.th_b, self.params.th_i) if thresholds is None \
             else thresholds
         self._maintain(t, contacts, stats, new)
-        if self.params.branching:
+        if self.params.branching and directive is None:
             self._integrate(t, contacts, stats, new)
             self._branch(t, contacts, stats, new)
+        elif self.params.branching and directive == "integrate":
+            self._integrate(t, contacts, stats, new, chosen=True)
+        elif self.params.branching and directive == "branch":
+            self._branch(t, contacts, stats, new, chosen=True)
         self.events.extend(new)
         return new
 
@@ -386,13 +407,18 @@ class SystemAgent:
     # -- integrate ------------------------------------------------------------------------
 
     def _integrate(self, t: int, contacts: Contacts, stats: dict[int, SwarmStats],
-                   new: list[Event]) -> None:
+                   new: list[Event], chosen: bool = False) -> None:
+        """The rule's merges; ``chosen`` (the policy chose integrate): the smallest swarm
+        in contact with another merges, whatever its size, and no other."""
         p = self.params
-        for sid in sorted(self.swarms):
+        order = sorted(self.swarms, key=lambda sid: (len(self.swarms[sid].members), sid)) \
+            if chosen else sorted(self.swarms)
+        for sid in order:
             s = self.swarms.get(sid)
             if s is None or t - s.changed < p.cooldown:
                 continue
-            reason = self._merge_reason(t, s, stats.get(sid))
+            reason = "pi_s chose integrate" if chosen \
+                else self._merge_reason(t, s, stats.get(sid))
             if reason is None:
                 continue
             met = self._nearest_leader(t, contacts, s.leader, exclude=sid)
@@ -407,6 +433,8 @@ class SystemAgent:
             new.append(Event(t, "merge", sid, f"swarm {sid} ({len(s.members)} robots, "
                              f"{reason}) met swarm {target} (leader {into.leader} at "
                              f"{gap:.2f} m) and merged into it"))
+            if chosen:
+                return
 
     def _merge_reason(self, t: int, s: Swarm, stats: SwarmStats | None) -> str | None:
         """Why swarm ``s`` integrates into a swarm it meets, or None: small, or at a dead end
@@ -428,9 +456,13 @@ class SystemAgent:
     # -- branch ---------------------------------------------------------------------------
 
     def _branch(self, t: int, contacts: Contacts, stats: dict[int, SwarmStats],
-                new: list[Event]) -> None:
+                new: list[Event], chosen: bool = False) -> None:
+        """The rule's branches; ``chosen`` (the policy chose branch): the largest swarm that
+        can split does, into its open directions if fewer than two are good, and no other."""
         p = self.params
-        for sid in sorted(self.swarms):
+        order = sorted(self.swarms, key=lambda sid: (-len(self.swarms[sid].members), sid)) \
+            if chosen else sorted(self.swarms)
+        for sid in order:
             s = self.swarms[sid]
             st = stats.get(sid)
             if st is None or len(s.members) < self.thresholds[0] \
@@ -440,6 +472,12 @@ class SystemAgent:
             if agent is None or len(self.swarms) >= p.swarm_agents:
                 return
             directions = good_directions(st, p)
+            why = ""
+            if chosen and len(directions) < 2:
+                directions = good_directions(st, replace(p, direction_needs_score=False))
+                why = "pi_s chose branch, open directions: "
+            elif chosen:
+                why = "pi_s chose branch: "
             if len(directions) < 2:
                 continue
             keep, go = self._assign_directions(st, directions)
@@ -455,10 +493,13 @@ class SystemAgent:
             self.swarms[nid] = Swarm(nid, leader, sorted(group), agent, t,
                                      toward=self._course_of_branch(leader, sid, s.leader,
                                                                    contacts, t))
-            new.append(Event(t, "branch", nid, f"swarm {sid} ({len(s.members) + len(group)} "
-                             f"robots) split {len(group)} toward sectors {go} "
-                             f"({_describe(st, go)}), keeps {keep} ({_describe(st, keep)}), "
-                             f"back {_back(st)}; robot {leader} leads swarm {nid}"))
+            new.append(Event(t, "branch", nid, f"{why}swarm {sid} "
+                             f"({len(s.members) + len(group)} robots) split {len(group)} "
+                             f"toward sectors {go} ({_describe(st, go)}), keeps {keep} "
+                             f"({_describe(st, keep)}), back {_back(st)}; robot {leader} "
+                             f"leads swarm {nid}"))
+            if chosen:
+                return
 
     def _assign_directions(self, st: SwarmStats, directions: list[list[int]]
                            ) -> tuple[list[int], list[int]]:

@@ -14,6 +14,7 @@ from pettingzoo.test import parallel_api_test  # noqa: E402
 
 from swarmrt.runtime.config import from_dict  # noqa: E402
 from swarmrt.runtime.learn.envs import SwarmLevelParallelEnv, SystemLevelEnv  # noqa: E402
+from swarmrt.runtime.learn.spec import ActionSection  # noqa: E402
 
 
 def short(env: str = "B", steps: int = 200):
@@ -50,6 +51,24 @@ def test_system_level_env_refuses_bad_actions_and_other_methods():
         env.step(np.zeros(3))
     with pytest.raises(ValueError, match="run Method C"):
         SystemLevelEnv(from_dict({"run": {"method": "B"}}))
+
+
+def test_the_eq7_system_level_env_passes_check_env_and_its_choices_restructure():
+    eq7 = ActionSection(system="eq7")
+    check_env(SystemLevelEnv(short(), actions=eq7), skip_render_check=True)
+    env = SystemLevelEnv(short(steps=300), actions=eq7)
+    assert env.action_space == gym.spaces.Discrete(3)
+    env.reset(seed=4)
+    swarms, truncated = [], False
+    while not truncated:  # branch at every decision: the rule's how, the policy's when
+        _, _, _, truncated, info = env.step(1)
+        swarms.append(info["swarms"])
+        assert info["thresholds"] == [10, 5]  # the config's: size bounds only
+    assert swarms[0] == 1 and max(swarms) >= 2
+    with pytest.raises(ValueError, match="0, 1 or 2"):
+        env.step(3)
+    with pytest.raises(ValueError, match="0, 1 or 2"):
+        env.step(0.5)
 
 
 def test_swarm_level_env_passes_pettingzoo_parallel_api_test():

@@ -110,6 +110,7 @@ def test_resume_refuses_another_config_and_a_missing_checkpoint(trained, tmp_pat
     ({"a2c": {"num_envs": 0}}, "[a2c] num_envs must be >= 1"),
     ({"actions": {"th_max": 2.0}}, "th_max <= 1"),
     ({"system": {"th_b": 1}}, "[system] th_b"),
+    ({"actions": {"system": "rule"}}, "[actions] system must be one of thresholds, eq7"),
 ])
 def test_bad_training_configs_name_the_key(data, message):
     with pytest.raises(ConfigError) as info:
@@ -127,7 +128,7 @@ def test_torch_and_numpy_policies_give_the_same_actions(tmp_path):
     policy = load_policy(path, trainer.features["system"], trainer.features["swarm"])
     rng = np.random.default_rng(1)
     for level, agent, actor, bounds in (
-            ("system", trainer.system, policy.pi_s, trainer.cfg.actions.system()),
+            ("system", trainer.system, policy.pi_s, trainer.cfg.actions.system_bounds()),
             ("swarm", trainer.swarm, policy.pi_w, trainer.cfg.actions.swarm())):
         obs = rng.uniform(-1, 2, (500, len(trainer.features[level])))
         with torch.no_grad():
@@ -203,3 +204,37 @@ def test_the_hierarchical_update_learns_both_levels(tmp_path):
         a_w = trainer.swarm.deterministic_action(torch.rand((64, n_w), generator=gen))
     assert (a_s.mean(0) - 0.5).abs().max() < 0.15, a_s.mean(0)
     assert (a_w.mean(0) + 0.3).abs().max() < 0.25, a_w.mean(0)
+
+
+def test_an_eq7_system_policy_exports_and_acts_alike_in_torch_and_numpy(tmp_path):
+    trainer = Trainer(train_config({"train": {"episode_steps": 60},
+                                    "actions": {"system": "eq7"}}), tmp_path)
+    assert trainer.system.discrete and not trainer.swarm.discrete
+    gen = torch.Generator().manual_seed(0)
+    with torch.no_grad():
+        for p in trainer.system.parameters():
+            p.copy_(torch.randn(p.shape, generator=gen) * 0.7)
+    policy = load_policy(trainer.export(tmp_path / "policy.npz"), trainer.features["system"],
+                         trainer.features["swarm"])
+    assert policy.pi_s.kind == "eq7" and policy.pi_w.kind == "thresholds"
+    obs = np.random.default_rng(2).uniform(-1, 2, (500, len(trainer.features["system"])))
+    with torch.no_grad():
+        chosen = trainer.system.deterministic_action(torch.as_tensor(obs).float()).numpy()
+    numpy_choice = policy.pi_s.act(obs)
+    assert numpy_choice.shape == (500, 1)
+    assert np.array_equal(numpy_choice[:, 0], chosen.astype(np.float64))
+    assert set(chosen.tolist()) == {0, 1, 2}
+
+
+def test_training_an_eq7_policy_records_its_choices(tmp_path):
+    config = tmp_path / "eq7.toml"
+    config.write_text(TINY.format(budget=240) + '[actions]\nsystem = "eq7"\n')
+    assert main(["train", "--config", str(config), "--out", str(tmp_path / "o")]) == 0
+    rows = curve(tmp_path / "o")
+    assert len(rows) == 2
+    for row in rows:
+        shares = float(row["branch_share"]), float(row["integrate_share"])
+        assert all(0.0 <= x <= 1.0 for x in shares) and sum(shares) <= 1.0
+        assert float(row["th_b_mean"]) == 10.0  # the config's th_b: a size bound only
+    with np.load(tmp_path / "o" / "policy.npz") as data:
+        assert str(data["system/kind"]) == "eq7"

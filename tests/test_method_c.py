@@ -31,8 +31,10 @@ SYSTEM_BOUNDS = ([4.0, 1.0], [16.0, 6.0])
 SWARM_BOUNDS = ([0.2, 0.0, 1.0], [0.8, 20.0, 15.0])
 
 
-def random_policy(path, seed: int = 0, hidden: int = 16, scale: float = 2.0):
-    """A policy with random weights, large enough that its actions vary with the state."""
+def random_policy(path, seed: int = 0, hidden: int = 16, scale: float = 2.0,
+                  kind: str = "thresholds"):
+    """A policy with random weights, large enough that its actions vary with the state;
+    ``kind`` eq7: pi_s chooses eq. 7's directive."""
     rng = np.random.default_rng(seed)
 
     def actor(features, n_out, bounds):
@@ -42,7 +44,9 @@ def random_policy(path, seed: int = 0, hidden: int = 16, scale: float = 2.0):
                 "biases": [rng.normal(0, 0.5, b) for b in sizes[1:]],
                 "low": bounds[0], "high": bounds[1], "features": features}
 
-    return save_policy(path, {"system": actor(system_feature_names(K), 2, SYSTEM_BOUNDS),
+    system = actor(system_feature_names(K), 3, (np.zeros(3), np.full(3, 2.0))) \
+        if kind == "eq7" else actor(system_feature_names(K), 2, SYSTEM_BOUNDS)
+    return save_policy(path, {"system": {**system, "kind": kind},
                               "swarm": actor(swarm_feature_names(K), 3, SWARM_BOUNDS)},
                        {"trained": "no: random weights for the tests"})
 
@@ -50,6 +54,13 @@ def random_policy(path, seed: int = 0, hidden: int = 16, scale: float = 2.0):
 @pytest.fixture(scope="module")
 def policy_file(tmp_path_factory):
     return random_policy(tmp_path_factory.mktemp("policy") / "random.npz")
+
+
+@pytest.fixture(scope="module")
+def eq7_policy_file(tmp_path_factory):
+    """pi_s chooses maintain / branch / integrate itself; seed 5 chooses each of them in
+    the runs below."""
+    return random_policy(tmp_path_factory.mktemp("policy") / "eq7.npz", seed=5, kind="eq7")
 
 
 def config(method: str, policy_file=None, env: str = "B", seed: int = 3, steps: int = 2222):
@@ -93,6 +104,21 @@ def test_fast_equals_inproc_for_method_c(policy_file):
     chosen = {t[0] for t in thresholds}
     assert len(chosen) > 1, "the system policy never changed its thresholds"
     assert len({tuple(v) for v in runner.vfh[:20].round(6).tolist()}) > 1
+
+
+def test_fast_equals_inproc_for_an_eq7_policy_that_branches_and_merges_itself(eq7_policy_file):
+    cfg = config("C", eq7_policy_file)
+    runner, thresholds = _fast(cfg, 400)
+    rec, _ = _inproc(cfg, 400)
+    _same(runner.records[0], rec)
+    assert {t[0] for t in thresholds} == {(cfg.system.th_b, cfg.system.th_i)}
+    kinds = [(e["kind"], e["detail"].split(":")[0]) for e in rec.events]
+    assert ("branch", "pi_s chose branch") in kinds or \
+        ("branch", "pi_s chose branch, open directions") in kinds
+    assert all(e["detail"].startswith("pi_s chose") for e in rec.events
+               if e["kind"] in ("branch", "merge")), "the rule restructured on its own"
+    choices = policy_for(cfg).pi_s.act(np.random.default_rng(0).uniform(0, 1, (200, 23)))
+    assert set(choices[:, 0].tolist()) == {0.0, 1.0, 2.0}
 
 
 # loss + delay with jitter + bursts + a partition of three robots from every agent
@@ -166,13 +192,31 @@ def test_thresholds_are_robot_counts_with_th_i_below_th_b():
     assert thresholds_of(np.array([0.2, -4.0])) == (2, 0)
 
 
+def always_branch(path, base):
+    """An eq. 7 policy whose pi_s chooses branch whatever the state (its last bias)."""
+    with np.load(base) as data:
+        arrays = {k: data[k] for k in data.files}
+    arrays["system/b2"] = np.array([0.0, 50.0, 0.0], np.float32)
+    with open(path, "wb") as f:
+        np.savez(f, **arrays)
+    return path
+
+
 @pytest.mark.slow
-def test_distributed_method_c_follows_the_inproc_trajectory(policy_file, tmp_path):
-    """Every role a process: the system and swarm agent processes run the policy too."""
+@pytest.mark.parametrize("kind", ["thresholds", "eq7"])
+def test_distributed_method_c_follows_the_inproc_trajectory(kind, policy_file, eq7_policy_file,
+                                                            tmp_path):
+    """Every role a process: the system and swarm agent processes run the policy too. The
+    eq. 7 policy branches as soon as the swarm has travelled (step 150 in Environment B)."""
     from test_distributed import Run, no_tracebacks, run_inproc, small_config
 
-    cfg = small_config(steps=60, robots=8, run={"method": "C"},
-                       policy={"file": str(policy_file)})
+    if kind == "eq7":
+        eager = always_branch(tmp_path / "branch.npz", eq7_policy_file)
+        cfg = small_config(steps=170, robots=8, run={"method": "C", "env": "B"},
+                           policy={"file": str(eager)}, system={"th_b": 4, "th_i": 2})
+    else:
+        cfg = small_config(steps=60, robots=8, run={"method": "C"},
+                           policy={"file": str(policy_file)})
     run = Run(cfg, tmp_path / "dist", command=("run", "--mode", "distributed"))
     try:
         run.connect()
@@ -185,6 +229,8 @@ def test_distributed_method_c_follows_the_inproc_trajectory(policy_file, tmp_pat
     assert (run.out / "events.csv").read_text() == \
         (tmp_path / "inproc" / "events.csv").read_text()
     assert run.result()["final_exploration_rate"] == ref["final_exploration_rate"]
+    if kind == "eq7":
+        assert "pi_s chose branch" in (run.out / "events.csv").read_text()
     no_tracebacks(run.logs())
 
 

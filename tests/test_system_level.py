@@ -604,3 +604,62 @@ def test_random_decisions_keep_one_leader_per_swarm_and_one_swarm_per_robot(scen
         new_ids = set(a.swarms) - before
         assert not new_ids & seen_ids
         seen_ids |= new_ids
+
+
+# -- eq. 7's action chosen by a policy (Method C, [actions] system = "eq7") --------------------
+
+
+def corridor_stats(n: int = N_ROBOTS) -> SwarmStats:
+    """A swarm in a corridor whose sides nobody has scored: members only behind and held in
+    the core ahead, so no direction is good and the rule does not branch; its two open
+    sides are directions once a score is not needed."""
+    return stats(range(n), [-1] + [AHEAD] * 3 + [BEHIND] * (n - 4), None, {BEHIND: 0.8})
+
+
+def test_maintain_keeps_a_junction_swarm_whole_that_the_rule_would_split():
+    a = agent([(0, 0, list(range(N_ROBOTS)))])
+    assert a.step(T, heard(T), {0: junction()}, directive="maintain") == []
+    assert table(a) == {0: (0, list(range(N_ROBOTS)))}
+
+
+def test_a_chosen_branch_splits_where_the_rule_would_wait_for_evidence():
+    st_ = corridor_stats()
+    assert len(good_directions(st_, P)) < 2
+    assert agent([(0, 0, list(range(N_ROBOTS)))]).step(T, heard(T), {0: st_}) == []
+    a = agent([(0, 0, list(range(N_ROBOTS)))])
+    events = a.step(T, heard(T), {0: st_}, directive="branch")
+    check_table(a)
+    assert [e.kind for e in events] == ["branch"]
+    assert events[0].detail.startswith("pi_s chose branch, open directions: swarm 0 (20 robots)")
+    assert min(len(s.members) for s in a.swarms.values()) >= P.th_i
+
+
+def test_a_chosen_branch_takes_the_largest_swarm_once_and_keeps_the_size_bounds():
+    big, small = list(range(12)), list(range(12, 20))
+    a = agent([(0, 0, big), (1, 12, small)])
+    st_ = {0: junction(n=12), 1: replace(junction(n=8), members=np.arange(12, 20))}
+    events = a.step(T, heard(T), st_, directive="branch")
+    assert [(e.kind, e.detail.split(" (")[0]) for e in events] == \
+        [("branch", "pi_s chose branch: swarm 0")]
+    assert len(a.swarms) == 3
+    lone = agent([(0, 0, list(range(P.th_b - 1)))])  # c_r < th_b: no branch, chosen or not
+    assert lone.step(T, heard(T), {0: junction(n=P.th_b - 1)}, directive="branch") == []
+
+
+def test_a_chosen_integrate_merges_the_smallest_swarm_in_contact_whatever_its_size():
+    table3 = [(0, 0, list(range(8))), (1, 8, list(range(8, 14))), (2, 14, list(range(14, 20)))]
+    c = heard(T)
+    contact(c, 8, 0, T - 1, 1.0)
+    contact(c, 14, 0, T - 1, 1.1)
+    assert agent(table3).step(T, c, {}) == []  # c_r = 6 > th_i: the rule keeps them
+    a = agent(table3)
+    events = a.step(T, c, {}, directive="integrate")
+    check_table(a)
+    assert [(e.kind, e.swarm) for e in events] == [("merge", 1)]  # one merge, the lowest id
+    assert "pi_s chose integrate" in events[0].detail
+    assert sorted(a.swarms) == [0, 2]
+
+
+def test_an_unknown_directive_is_refused():
+    with pytest.raises(ValueError, match="directive must be one of"):
+        agent([(0, 0, list(range(N_ROBOTS)))]).step(T, heard(T), {}, directive="split")

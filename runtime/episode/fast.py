@@ -39,8 +39,8 @@ from swarmrt.agents.policy import (
     Decider,
     policy_for,
     swarm_decision,
+    system_choice,
     system_decision,
-    thresholds_of,
 )
 from swarmrt.agents.swarm import SwarmMemory, swarm_step
 from swarmrt.agents.system import Contacts, SwarmStats, SystemAgent
@@ -421,12 +421,12 @@ class FastRunner:
         if t == 0 or t % self.cfg.system.decision_period:
             return False
         stats = [stats_of(w) for w in range(len(self.systems))]
-        decided = [None] * len(self.systems)
+        decided = [(None, None)] * len(self.systems)
         if self.decider is not None and system_decision(t, self.cfg.system.decision_period):
             decided = self._decide_systems(t, stats)
         changed = False
         for w, agent in enumerate(self.systems):
-            events = agent.step(t, self.world_contacts[w], stats[w], None, decided[w])
+            events = agent.step(t, self.world_contacts[w], stats[w], None, *decided[w])
             changed |= bool(events)
             self.records[w].events.extend(e.as_dict() for e in events)
         return changed
@@ -455,13 +455,13 @@ class FastRunner:
         return np.stack(rows)
 
     def _decide_systems(self, t: int, stats: list[dict[int, SwarmStats]]
-                        ) -> list[tuple[int, int]]:
-        """pi_s's (th_b, th_i) for the decision at step t of every world."""
+                        ) -> list[tuple[tuple[int, int] | None, str | None]]:
+        """pi_s's (thresholds, directive) for the decision at step t of every world."""
         obs = self._system_rows(t, stats)
         n = self.n
         for w in range(len(self.systems)):
             self.area_before[w] = self.coverage.area(slice(w * n, (w + 1) * n))
-        return [thresholds_of(a) for a in self.decider.decide_system(obs)]
+        return [system_choice(a) for a in self.decider.decide_system(obs)]
 
     def _record_contacts(self, fresh: np.ndarray, rep: Reports) -> None:
         """Contacts.record for every world at once: the reports of robot slots ``fresh``

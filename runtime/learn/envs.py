@@ -25,6 +25,7 @@ from pettingzoo import ParallelEnv
 from swarmrt.agents.features import swarm_feature_names, system_feature_names
 from swarmrt.agents.kernel_params import vfh_defaults
 from swarmrt.agents.policy import SWARM_ACTIONS, SYSTEM_ACTIONS, Decider, scale_action
+from swarmrt.agents.system import DIRECTIVES
 from swarmrt.runtime.config import RunConfig, from_dict
 from swarmrt.runtime.episode.fast import FastRunner
 from swarmrt.runtime.learn.spec import ActionSection, RewardSection, reward
@@ -133,6 +134,10 @@ class SystemLevelEnv(gym.Env):
     bounds of ``actions`` (default th_b in [4, 16], th_i in [1, 6] robots), then rounded to
     robots with th_i < th_b. Values outside [-1, 1] are clipped.
 
+    With ``actions.system = "eq7"``: ``Discrete(3)``, eq. 7's action itself, 0 maintain,
+    1 branch, 2 integrate (:data:`swarmrt.agents.system.DIRECTIVES`); the rule then only
+    says how, with the config's th_b and th_i as size bounds.
+
     ## Observation Space
 
     ``Box(-10, 10, (15 + mobility_sectors,), float32)``: the system agent's state, from what it
@@ -171,12 +176,15 @@ class SystemLevelEnv(gym.Env):
                  swarm_policy: Decider | None = None) -> None:
         self.cfg = method_c_config(config, env)
         self.weights = reward or RewardSection()
-        self.bounds = (actions or ActionSection()).system()
+        actions = actions or ActionSection()
+        self.eq7 = actions.system == "eq7"
+        self.bounds = actions.system_bounds()
         self.swarm_policy = swarm_policy
         self.feature_names = system_feature_names(self.cfg.swarm.mobility_sectors)
         self.observation_space = gym.spaces.Box(-OBS_LIMIT, OBS_LIMIT,
                                                 (len(self.feature_names),), np.float32)
-        self.action_space = gym.spaces.Box(-1.0, 1.0, (len(SYSTEM_ACTIONS),), np.float32)
+        self.action_space: gym.spaces.Space = gym.spaces.Discrete(len(DIRECTIVES)) \
+            if self.eq7 else gym.spaces.Box(-1.0, 1.0, (len(SYSTEM_ACTIONS),), np.float32)
         self.episode: _Episode | None = None
         self.decider = _Pending(self.cfg, swarm_policy)
 
@@ -192,16 +200,25 @@ class SystemLevelEnv(gym.Env):
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
         if self.episode is None:
             raise RuntimeError("call reset() before step()")
-        a = np.asarray(action, dtype=np.float64).reshape(-1)
-        if a.shape != (len(SYSTEM_ACTIONS),) or not np.all(np.isfinite(a)):
-            raise ValueError(f"action must be {len(SYSTEM_ACTIONS)} finite numbers "
-                             f"(th_b, th_i in [-1, 1]), got {action!r}")
         ep = self.episode
-        self.decider.system = scale_action(a, *self.bounds)[None, :]
+        self.decider.system = self._system_action(action)
         r = ep.advance(ep.period)
         truncated = ep.runner.t + ep.period > self.cfg.run.steps
         obs = _observation(ep.runner.system_states()[0])
         return obs, r, False, truncated, ep.info()
+
+    def _system_action(self, action: Any) -> np.ndarray:
+        """The decider's row for an action of this environment's space (checked)."""
+        a = np.asarray(action, dtype=np.float64).reshape(-1)
+        if self.eq7:
+            if a.shape != (1,) or a[0] not in range(len(DIRECTIVES)):
+                raise ValueError(f"action must be 0, 1 or 2 ({', '.join(DIRECTIVES)}), got "
+                                 f"{action!r}")
+            return a[None, :]
+        if a.shape != (len(SYSTEM_ACTIONS),) or not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be {len(SYSTEM_ACTIONS)} finite numbers "
+                             f"(th_b, th_i in [-1, 1]), got {action!r}")
+        return scale_action(a, *self.bounds)[None, :]
 
 
 class SwarmLevelParallelEnv(ParallelEnv):

@@ -45,7 +45,8 @@ import numpy as np
 import torch
 
 from swarmrt.agents.features import swarm_feature_names, system_feature_names
-from swarmrt.agents.policy import SWARM_ACTIONS, SYSTEM_ACTIONS, scale_action
+from swarmrt.agents.policy import SWARM_ACTIONS, SYSTEM_ACTIONS, SYSTEM_KINDS, scale_action
+from swarmrt.agents.system import DIRECTIVES
 from swarmrt.runtime.config import ConfigError, RunConfig, from_dict, read_toml
 from swarmrt.runtime.episode.fast import FastRunner
 from swarmrt.runtime.learn.a2c import A2CArgs, Agent, a2c_loss, optimise, seed_everything
@@ -134,7 +135,9 @@ def train_config(data: dict[str, Any]) -> TrainConfig:
                      (0 <= act.th_min <= act.th_max <= 1, "[actions] need 0 <= th_min <= "
                                                            "th_max <= 1"),
                      (0 <= act.k_e_min <= act.k_e_max, "[actions] need 0 <= k_e_min <= k_e_max"),
-                     (0 <= act.k_c_min <= act.k_c_max, "[actions] need 0 <= k_c_min <= k_c_max")):
+                     (0 <= act.k_c_min <= act.k_c_max, "[actions] need 0 <= k_c_min <= k_c_max"),
+                     (act.system in SYSTEM_KINDS, f"[actions] system must be one of "
+                                                  f"{', '.join(SYSTEM_KINDS)}")):
         if not ok:
             raise ConfigError(what)
     run = {"run": {"method": "C", "env": t.env, "robots": t.robots, "steps": t.episode_steps,
@@ -172,7 +175,7 @@ class TrainingDecider:
 
     def __init__(self, system: Agent, swarm: Agent, actions: ActionSection) -> None:
         self.system, self.swarm = system, swarm
-        self.system_bounds, self.swarm_bounds = actions.system(), actions.swarm()
+        self.system_bounds, self.swarm_bounds = actions.system_bounds(), actions.swarm()
         self.current: dict[str, Any] = {}
 
     def decide_system(self, obs: np.ndarray) -> np.ndarray:
@@ -181,6 +184,8 @@ class TrainingDecider:
         with torch.no_grad():
             u = self.system.distribution(x).sample()
         self.current["system_obs"], self.current["system_act"] = x, u
+        if self.system.discrete:  # eq. 7: the index of the directive
+            return u.numpy().astype(np.float64)[:, None]
         return scale_action(u.numpy().astype(np.float64), *self.system_bounds)
 
     def decide_swarm(self, obs: np.ndarray, worlds: np.ndarray) -> np.ndarray:
@@ -219,8 +224,10 @@ def joint_logprob(system: Agent, swarm: Agent, step: dict[str, Any], n_worlds: i
 
 # -- the loop ---------------------------------------------------------------------------------
 
-ACTION_FIELDS = ("th_b_mean", "th_i_mean", "th_mean", "k_e_mean", "k_c_mean")
-"""The curve's mean actions in force over an episode's decisions (a_u, then a_l)."""
+ACTION_FIELDS = ("th_b_mean", "th_i_mean", "th_mean", "k_e_mean", "k_c_mean",
+                 "branch_share", "integrate_share")
+"""The curve's mean actions in force over an episode's decisions (a_u, then a_l), and with
+an eq. 7 pi_s the share of decisions that chose branch and integrate (else empty)."""
 CURVE_FIELDS = ("episode", "env_steps", "updates", "seconds", "mean_return",
                 "final_rate_mean", "final_rate_median", "final_rate_min", "policy_loss",
                 "value_loss", "entropy", *ACTION_FIELDS)
@@ -246,10 +253,13 @@ class Trainer:
         self.grid: GridMap = resolve_env(run.run.env)
         k = run.swarm.mobility_sectors
         self.features = {"system": system_feature_names(k), "swarm": swarm_feature_names(k)}
-        box = _box(len(SYSTEM_ACTIONS)), _box(len(SWARM_ACTIONS))
+        system_space = gym.spaces.Discrete(len(DIRECTIVES)) if cfg.actions.system == "eq7" \
+            else _box(len(SYSTEM_ACTIONS))
         a = cfg.a2c
-        self.system = Agent(len(self.features["system"]), box[0], a.hidden, a.log_std_init)
-        self.swarm = Agent(len(self.features["swarm"]), box[1], a.hidden, a.log_std_init)
+        self.system = Agent(len(self.features["system"]), system_space, a.hidden,
+                            a.log_std_init)
+        self.swarm = Agent(len(self.features["swarm"]), _box(len(SWARM_ACTIONS)), a.hidden,
+                           a.log_std_init)
         self.params = [*self.system.parameters(), *self.swarm.parameters()]
         self.optimizer = torch.optim.Adam(self.params, lr=a.learning_rate, eps=1e-5)
         self.episode = 0
@@ -299,7 +309,7 @@ class Trainer:
 
     def export(self, path: Path) -> Path:
         """The current policies as the .npz Method C runs."""
-        bounds = {"system": self.cfg.actions.system(), "swarm": self.cfg.actions.swarm()}
+        bounds = {"system": self.cfg.actions.system_bounds(), "swarm": self.cfg.actions.swarm()}
         meta = {"trained_on": self.cfg.run.run.env, "episodes": self.episode,
                 "env_steps": self.env_steps, "seconds": round(self.seconds, 1),
                 "config": _plain(self.cfg)}
@@ -360,7 +370,8 @@ class Trainer:
         self.env_steps += w * cfg.train.episode_steps
         self.episode += 1
         rates = np.array([rec.explored[-1] for rec in runner.records]) / self.grid.n_explorable
-        acts = np.mean(np.array(chosen), axis=0) if chosen else np.full(5, np.nan)
+        acts = np.mean(np.array(chosen), axis=0) if chosen \
+            else np.full(len(ACTION_FIELDS), np.nan)
         mean_loss = {key: float(np.mean([x[key] for x in losses])) if losses else float("nan")
                      for key in ("policy_loss", "value_loss", "entropy")}
         return {"episode": self.episode, "env_steps": self.env_steps, "updates": self.updates,
@@ -415,13 +426,18 @@ class Trainer:
                       self.grid.n_explorable, self.cfg.run.run.robots,
                       self.cfg.run.system.decision_period, self.cfg.reward)
 
-    @staticmethod
-    def _actions_taken(step: dict[str, Any], runner: FastRunner) -> np.ndarray:
-        """Mean (th_b, th_i, th, k_e, k_c) in force after a decision (for the curve)."""
+    def _actions_taken(self, step: dict[str, Any], runner: FastRunner) -> np.ndarray:
+        """Mean (th_b, th_i, th, k_e, k_c) in force after a decision, and the shares of
+        branch and integrate among the worlds' eq. 7 choices (for the curve)."""
         th = np.array([s.thresholds for s in runner.systems], dtype=np.float64).mean(axis=0)
         vfh = runner.vfh[runner.binding.slots].mean(axis=0) if len(runner.binding.slots) \
             else np.full(3, np.nan)
-        return np.concatenate([th, vfh])
+        shares = np.full(2, np.nan)
+        if self.system.discrete and "system_act" in step:
+            u = step["system_act"].numpy()
+            shares = np.array([np.mean(u == DIRECTIVES.index(d)) for d in ("branch",
+                                                                           "integrate")])
+        return np.concatenate([th, vfh, shares])
 
 
 def _box(n: int) -> gym.spaces.Box:
@@ -446,7 +462,7 @@ def write_curve(out: Path, curve: list[dict[str, Any]]) -> None:
         writer = csv.DictWriter(f, fieldnames=CURVE_FIELDS)
         writer.writeheader()
         for row in curve:
-            writer.writerow({k: row[k] for k in CURVE_FIELDS})
+            writer.writerow({k: row.get(k) for k in CURVE_FIELDS})  # older rows lack some
     import matplotlib
 
     matplotlib.use("Agg")

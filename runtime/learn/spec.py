@@ -25,7 +25,12 @@ class RewardSection:
 
 @dataclass(frozen=True)
 class ActionSection:
-    """``[actions]``: the bounds the policies' actions are mapped onto."""
+    """``[actions]``: what pi_s chooses, and the bounds the actions are mapped onto."""
+
+    system: str = "thresholds"
+    """pi_s's action: ``thresholds`` (th_b, th_i) for the rule (Section IV's reading), or
+    ``eq7``, eq. 7's discrete branch / integrate / maintain, with the config's th_b, th_i as
+    the size bounds (:mod:`swarmrt.agents.system`)."""
 
     th_b_min: float = 4.0
     """Smallest th_b (robots)."""
@@ -48,8 +53,10 @@ class ActionSection:
     k_c_max: float = 15.0
     """Largest fuzzy steepness k_c."""
 
-    def system(self) -> tuple[np.ndarray, np.ndarray]:
-        """(low, high) of a_u = (th_b, th_i)."""
+    def system_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(low, high) of a_u = (th_b, th_i); for eq. 7, of the directive's index."""
+        if self.system == "eq7":
+            return np.zeros(3), np.full(3, 2.0)
         return (np.array([self.th_b_min, self.th_i_min]),
                 np.array([self.th_b_max, self.th_i_max]))
 
