@@ -162,6 +162,8 @@ RUN_BY: dict[str, str] = {
     "swarmrt train --config experiments/method_c.toml":
         "tests/test_learn_method_c.py::test_train_writes_curve_checkpoint_and_policy",
     "swarmrt train": "tests/test_learn_method_c.py::test_train_writes_curve_checkpoint_and_policy",
+    "swarmrt train --config experiments/method_c_eq7.toml":
+        "tests/test_learn_method_c.py::test_training_an_eq7_policy_records_its_choices",
     "swarmrt compose": "tests/test_compose_render.py::test_three_robots_and_a_pool_of_two",
     "swarmrt compose --config my-12-robots.toml --out docker-compose.12.yml":
         "tests/test_docker_faults.py::test_radio_faults_by_project_and_the_run_ends_well",
