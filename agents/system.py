@@ -79,14 +79,23 @@ class Swarm:
     frame of the reports of that stamp."""
 
 
+DETAIL_MAX = 256
+"""Longest event detail: the plan message's limit (docs/protocol.md)."""
+
+
 @dataclass(frozen=True)
 class Event:
-    """A change of the swarm structure, as recorded in events.csv."""
+    """A change of the swarm structure, as recorded in events.csv. A detail longer than
+    :data:`DETAIL_MAX` (a swarm of many sectors, say) is cut to fit, ending in ``...``."""
 
     step: int
     kind: str
     swarm: int
     detail: str
+
+    def __post_init__(self) -> None:
+        if len(self.detail) > DETAIL_MAX:
+            object.__setattr__(self, "detail", self.detail[: DETAIL_MAX - 3] + "...")
 
     def as_dict(self) -> dict:
         """The event as a plain map (for messages and CSV rows)."""

@@ -663,3 +663,14 @@ def test_a_chosen_integrate_merges_the_smallest_swarm_in_contact_whatever_its_si
 def test_an_unknown_directive_is_refused():
     with pytest.raises(ValueError, match="directive must be one of"):
         agent([(0, 0, list(range(N_ROBOTS)))]).step(T, heard(T), {}, directive="split")
+
+
+def test_an_event_detail_too_long_for_the_plan_message_is_cut_to_fit():
+    from swarmrt.agents.system import DETAIL_MAX, Event
+    from swarmrt.runtime.bus.codec import decode, encode
+
+    e = Event(10, "branch", 1, "x" * 400)
+    assert len(e.detail) == DETAIL_MAX and e.detail.endswith("...")
+    assert Event(10, "merge", 1, "short").detail == "short"
+    plan = decode(encode("plan", step=10, swarms=[], events=[e.as_dict()], thresholds=None))
+    assert plan["events"][0]["detail"] == e.detail

@@ -862,7 +862,8 @@ SCHEMAS: dict[str, Schema] = {
                    256, "events decided in this step"),
             TupleOf("thresholds", Int("th_b", 0, MAX_MEMBERS, "branch threshold"),
                     Int("th_i", 0, MAX_MEMBERS, "integrate threshold"), nullable=True,
-                    doc="Method C: the system policy's current (th_b, th_i); null in A, B"),
+                    doc="Method C: the (th_b, th_i) in force, the system policy's (with an "
+                        "eq. 7 policy, the config's); null in A, B"),
         ),
         _schema(
             "clock", "step barrier: step t is open (sim -> all)",
