@@ -111,6 +111,7 @@ def test_resume_refuses_another_config_and_a_missing_checkpoint(trained, tmp_pat
     ({"actions": {"th_max": 2.0}}, "th_max <= 1"),
     ({"system": {"th_b": 1}}, "[system] th_b"),
     ({"actions": {"system": "rule"}}, "[actions] system must be one of thresholds, eq7"),
+    ({"train": {"validate_seed": 1000}}, "[train] validate_seed must be in [0, 1000)"),
 ])
 def test_bad_training_configs_name_the_key(data, message):
     with pytest.raises(ConfigError) as info:
@@ -238,3 +239,24 @@ def test_training_an_eq7_policy_records_its_choices(tmp_path):
         assert float(row["th_b_mean"]) == 10.0  # the config's th_b: a size bound only
     with np.load(tmp_path / "o" / "policy.npz") as data:
         assert str(data["system/kind"]) == "eq7"
+
+
+def test_validation_keeps_the_best_deployed_policy_and_leaves_training_unchanged(tmp_path):
+    plain = tiny(tmp_path, budget=480, name="plain.toml")
+    checked = tmp_path / "checked.toml"
+    checked.write_text(TINY.format(budget=480).replace(
+        "[a2c]", "validate_every = 1\nvalidate_episodes = 3\n[a2c]"))
+    assert main(["train", "--config", str(plain), "--out", str(tmp_path / "p")]) == 0
+    assert main(["train", "--config", str(checked), "--out", str(tmp_path / "v")]) == 0
+    assert curve(tmp_path / "p") == curve(tmp_path / "v")  # validation draws nothing
+    with (tmp_path / "v" / "validation.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["episode"]) for r in rows] == [1, 2, 3, 4]
+    means = [float(r["rate_mean"]) for r in rows]
+    best = int(np.argmax(means))
+    assert [r["best"] == "True" for r in rows][best] and rows[0]["best"] == "True"
+    summary = json.loads((tmp_path / "v" / "summary.json").read_text())
+    assert summary["best_validation"]["episode"] == best + 1
+    with np.load(tmp_path / "v" / "best_policy.npz") as data:
+        assert json.loads(str(data["meta"]))["episodes"] == best + 1
+    assert not (tmp_path / "v" / "candidate.npz").exists()

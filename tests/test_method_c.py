@@ -244,7 +244,8 @@ def test_the_shipped_policy_is_a_trained_one_for_these_features():
     assert ident["trained_on"] == "C" and ident["episodes"] > 0 and ident["env_steps"] > 0
     assert policy.meta["config"]["train"]["episode_steps"] == 956  # the experiments' T
     assert policy.pi_s.kind == "eq7"  # experiments/method_c_eq7.toml, as docs/method_c.md says
-    assert policy.meta["config"]["a2c"]["total_timesteps"] == 1_147_200
+    assert policy.meta["config"]["a2c"]["total_timesteps"] == 2_294_400
+    assert policy.meta["episodes"] == 150  # best_policy.npz: the best validation
     thresholds = load_policy(SHIPPED.with_name("method_c_thresholds.npz"),
                              system_feature_names(K), swarm_feature_names(K))
     assert thresholds.pi_s.kind == "thresholds" and thresholds.meta["episodes"] > 0

@@ -234,7 +234,12 @@ def cmd_train(args: argparse.Namespace) -> int:
               f"{summary['seconds']} s, {summary['seconds_per_1k_env_steps']} s per 1k env "
               f"steps; last R(T) mean "
               f"{'n/a' if rate is None else f'{rate:.1%}'}\n"
-              f"  outputs in {summary['out']}/: curve.csv curve.png checkpoint.pt policy.npz")
+              f"  outputs in {summary['out']}/: curve.csv curve.png checkpoint.pt policy.npz"
+              + (" validation.csv best_policy.npz" if "best_policy" in summary else ""))
+        best = summary.get("best_validation")
+        if best is not None:
+            print(f"  best validated policy: episode {best['episode']}, R(T) mean "
+                  f"{best['rate_mean']:.1%} on the validation worlds")
     return 0
 
 

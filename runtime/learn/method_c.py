@@ -1,9 +1,11 @@
 """Training Method C: hierarchical A2C on the batched fast path (Section III-D, eqs. 2-8).
 
-**What is learned.** pi_s (the system agent) chooses a_u = (th_b, th_i) at each decision;
-pi_w (every swarm agent, shared weights) chooses a_l = (th, k_e, k_c) one step later,
-seeing a_u in its state (:mod:`swarmrt.agents.policy`, :mod:`swarmrt.agents.features`).
-Both are Gaussian actors over [-1, 1] mapped onto the bounds of ``[actions]``.
+**What is learned.** pi_s (the system agent) chooses a_u = (th_b, th_i) at each decision,
+or with ``[actions] system = "eq7"`` eq. 7's maintain / branch / integrate (a categorical
+actor); pi_w (every swarm agent, shared weights) chooses a_l = (th, k_e, k_c) one step later,
+seeing the thresholds in force in its state (:mod:`swarmrt.agents.policy`,
+:mod:`swarmrt.agents.features`). The continuous actions are Gaussian over [-1, 1], mapped
+onto the bounds of ``[actions]``.
 
 **One transition = one decision period** ("macro step" k, P = ``decision_period`` steps) of
 one world: its state is (s_u at step kP, every swarm's s_l at kP + 1), its joint action is
@@ -28,6 +30,11 @@ episode at the same step, so an update never straddles two episodes of one world
 the world seeds follow from (seed, episode, world); a checkpoint holds the networks, the
 optimiser, torch's RNG state and the curve so far, and is written at episode ends, so
 ``--resume`` continues exactly where the run was cut.
+
+**Validation** (``[train] validate_every``): the policy as deployed (numpy, deterministic
+actions) is run on validation worlds every so many episodes; validation.csv logs its R(T)
+and best_policy.npz is the best so far. A2C's curve can rise and fall again (the eq.-7 run
+of docs/method_c.md did), and the last checkpoint is then not the best policy.
 """
 
 from __future__ import annotations
@@ -45,7 +52,13 @@ import numpy as np
 import torch
 
 from swarmrt.agents.features import swarm_feature_names, system_feature_names
-from swarmrt.agents.policy import SWARM_ACTIONS, SYSTEM_ACTIONS, SYSTEM_KINDS, scale_action
+from swarmrt.agents.policy import (
+    SWARM_ACTIONS,
+    SYSTEM_ACTIONS,
+    SYSTEM_KINDS,
+    load_policy,
+    scale_action,
+)
 from swarmrt.agents.system import DIRECTIVES
 from swarmrt.runtime.config import ConfigError, RunConfig, from_dict, read_toml
 from swarmrt.runtime.episode.fast import FastRunner
@@ -67,9 +80,19 @@ class TrainSection:
     episode_steps: int = 956
     """Steps per training episode (the experiments' T, `[run] steps`' default)."""
     out: str = "results/method_c"
-    """Output directory: curve.csv, curve.png, checkpoint.pt, policy.npz."""
+    """Output directory: curve.csv, curve.png, checkpoint.pt, policy.npz (the last), and with
+    validation validation.csv and best_policy.npz."""
     checkpoint_every: int = 1
     """Write a checkpoint (and the policy) every this many episodes."""
+    validate_every: int = 0
+    """Every this many episodes, run the policy as it is deployed (its deterministic actions,
+    in numpy) on the validation worlds, log it to validation.csv and keep the best so far as
+    best_policy.npz (0: never). It draws on no training randomness: the training run is
+    the same with or without it."""
+    validate_episodes: int = 24
+    """Validation worlds, seeds ``validate_seed`` on."""
+    validate_seed: int = 500
+    """First validation seed: neither the experiments' (1000..) nor training's (10^7..)."""
 
 
 @dataclass(frozen=True)
@@ -122,6 +145,10 @@ def train_config(data: dict[str, Any]) -> TrainConfig:
     for ok, what in ((t.robots >= 1, "[train] robots must be >= 1"),
                      (t.episode_steps >= 1, "[train] episode_steps must be >= 1"),
                      (t.checkpoint_every >= 1, "[train] checkpoint_every must be >= 1"),
+                     (t.validate_every >= 0, "[train] validate_every must be >= 0"),
+                     (t.validate_episodes >= 1, "[train] validate_episodes must be >= 1"),
+                     (0 <= t.validate_seed < 1000, "[train] validate_seed must be in [0, 1000): "
+                                                   "the experiments use 1000.."),
                      (a.num_envs >= 1, "[a2c] num_envs must be >= 1"),
                      (a.n_steps >= 1, "[a2c] n_steps must be >= 1"),
                      (a.total_timesteps >= 1, "[a2c] total_timesteps must be >= 1"),
@@ -267,6 +294,7 @@ class Trainer:
         self.updates = 0
         self.seconds = 0.0
         self.curve: list[dict[str, Any]] = []
+        self.validations: list[dict[str, Any]] = []
 
     # -- checkpoints ------------------------------------------------------------------------
 
@@ -282,7 +310,7 @@ class Trainer:
                  "optimizer": self.optimizer.state_dict(), "rng": torch.get_rng_state(),
                  "episode": self.episode, "env_steps": self.env_steps,
                  "updates": self.updates, "seconds": self.seconds, "curve": self.curve,
-                 "config": _plain(self.cfg)}
+                 "validations": self.validations, "config": _plain(self.cfg)}
         tmp = self.checkpoint_path.with_suffix(".tmp")
         torch.save(state, tmp)
         tmp.replace(self.checkpoint_path)
@@ -306,6 +334,7 @@ class Trainer:
         self.episode, self.env_steps = state["episode"], state["env_steps"]
         self.updates, self.seconds = state["updates"], state["seconds"]
         self.curve = state["curve"]
+        self.validations = state.get("validations", [])
 
     def export(self, path: Path) -> Path:
         """The current policies as the .npz Method C runs."""
@@ -331,12 +360,38 @@ class Trainer:
             self.seconds += time.monotonic() - started
             row["seconds"] = round(self.seconds, 2)
             self.curve.append(row)
+            every = self.cfg.train.validate_every
+            if every and self.episode % every == 0:
+                self.validations.append(self.validate())
             if self.episode % self.cfg.train.checkpoint_every == 0 or self.episode == total:
                 self.save()
             if progress is not None:
                 progress.update_to(self.env_steps, episode=self.episode,
                                    R=f"{row['final_rate_mean']:.1%}")
         return self.curve
+
+    def validate(self) -> dict[str, Any]:
+        """Run the current policy as deployed on the validation worlds; keep it as
+        best_policy.npz when its mean R(T) is the best so far (validation.csv logs each)."""
+        t = self.cfg.train
+        self.out.mkdir(parents=True, exist_ok=True)
+        candidate = self.export(self.out / "candidate.npz")
+        policy = load_policy(candidate, self.features["system"], self.features["swarm"])
+        seeds = list(range(t.validate_seed, t.validate_seed + t.validate_episodes))
+        runner = FastRunner(self.cfg.run, self.grid, seeds, record=False, decider=policy)
+        for _ in range(t.episode_steps):
+            runner.step()
+        rates = np.array([rec.explored[-1] for rec in runner.records]) / self.grid.n_explorable
+        best = max((v["rate_mean"] for v in self.validations), default=-1.0)
+        row = {"episode": self.episode, "env_steps": self.env_steps,
+               "rate_mean": float(rates.mean()), "rate_median": float(np.median(rates)),
+               "rate_min": float(rates.min()), "best": bool(rates.mean() > best)}
+        if row["best"]:
+            candidate.replace(self.out / "best_policy.npz")
+        else:
+            candidate.unlink()
+        write_validation(self.out, [*self.validations, row])
+        return row
 
     def run_episode(self) -> dict[str, Any]:
         """One episode of every world, updating every ``n_steps`` decision periods."""
@@ -486,6 +541,18 @@ def write_curve(out: Path, curve: list[dict[str, Any]]) -> None:
     plt.close(fig)
 
 
+VALIDATION_FIELDS = ("episode", "env_steps", "rate_mean", "rate_median", "rate_min", "best")
+"""The columns of validation.csv, one row per validation."""
+
+
+def write_validation(out: Path, rows: list[dict[str, Any]]) -> None:
+    """validation.csv: R(T) of the deployed policy on the validation worlds, per validation."""
+    with (out / "validation.csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=VALIDATION_FIELDS)
+        writer.writeheader()
+        writer.writerows(rows)
+
+
 def run_training(config: str | Path, out: Path | None = None, resume: bool = False,
                  quiet: bool = False) -> dict[str, Any]:
     """``swarmrt train``: train (or resume), write the outputs; returns a summary."""
@@ -504,5 +571,9 @@ def run_training(config: str | Path, out: Path | None = None, resume: bool = Fal
                                                  / max(trainer.env_steps, 1), 3),
                "final_rate_mean": last.get("final_rate_mean"),
                "policy": str(trainer.out / "policy.npz")}
+    if trainer.validations:
+        best = max(trainer.validations, key=lambda v: v["rate_mean"])
+        summary["best_policy"] = str(trainer.out / "best_policy.npz")
+        summary["best_validation"] = best
     (trainer.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
