@@ -295,13 +295,11 @@ class SystemAgent:
         self.thresholds = (self.params.th_b, self.params.th_i) if thresholds is None \
             else thresholds
         self._maintain(t, contacts, stats, new)
-        if self.params.branching and directive is None:
-            self._integrate(t, contacts, stats, new)
-            self._branch(t, contacts, stats, new)
-        elif self.params.branching and directive == "integrate":
-            self._integrate(t, contacts, stats, new, chosen=True)
-        elif self.params.branching and directive == "branch":
-            self._branch(t, contacts, stats, new, chosen=True)
+        if self.params.branching:
+            if directive in (None, "integrate"):
+                self._integrate(t, contacts, stats, new, chosen=directive is not None)
+            if directive in (None, "branch"):
+                self._branch(t, contacts, stats, new, chosen=directive is not None)
         self.events.extend(new)
         return new
 

@@ -381,7 +381,7 @@ class Trainer:
         runner = FastRunner(self.cfg.run, self.grid, seeds, record=False, decider=policy)
         for _ in range(t.episode_steps):
             runner.step()
-        rates = np.array([rec.explored[-1] for rec in runner.records]) / self.grid.n_explorable
+        rates = self._final_rates(runner)
         best = max((v["rate_mean"] for v in self.validations), default=-1.0)
         row = {"episode": self.episode, "env_steps": self.env_steps,
                "rate_mean": float(rates.mean()), "rate_median": float(np.median(rates)),
@@ -424,7 +424,7 @@ class Trainer:
             runner.step()
         self.env_steps += w * cfg.train.episode_steps
         self.episode += 1
-        rates = np.array([rec.explored[-1] for rec in runner.records]) / self.grid.n_explorable
+        rates = self._final_rates(runner)
         acts = np.mean(np.array(chosen), axis=0) if chosen \
             else np.full(len(ACTION_FIELDS), np.nan)
         mean_loss = {key: float(np.mean([x[key] for x in losses])) if losses else float("nan")
@@ -467,6 +467,10 @@ class Trainer:
         self.updates += 1
         rollout.steps = [] if last else rollout.steps[-1:]
         return parts
+
+    def _final_rates(self, runner: FastRunner) -> np.ndarray:
+        """R(T) of every world of a finished runner (eq. 9)."""
+        return np.array([rec.explored[-1] for rec in runner.records]) / self.grid.n_explorable
 
     @staticmethod
     def _counts(runner: FastRunner) -> tuple[np.ndarray, ...]:

@@ -10,6 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from swarmrt.agents.system import DIRECTIVES
+
 
 @dataclass(frozen=True)
 class RewardSection:
@@ -54,9 +56,11 @@ class ActionSection:
     """Largest fuzzy steepness k_c."""
 
     def system_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """(low, high) of a_u = (th_b, th_i); for eq. 7, of the directive's index."""
+        """(low, high) of a_u = (th_b, th_i); for eq. 7, per output (one per directive), the
+        range of the directive's index (the file format wants bounds; the argmax uses none)."""
         if self.system == "eq7":
-            return np.zeros(3), np.full(3, 2.0)
+            n = len(DIRECTIVES)
+            return np.zeros(n), np.full(n, n - 1.0)
         return (np.array([self.th_b_min, self.th_i_min]),
                 np.array([self.th_b_max, self.th_i_max]))
 
