@@ -134,9 +134,11 @@ class RunConfig:
 
 _SECTIONS = {f.name: f for f in fields(RunConfig)}
 
-# Bounds per (section, key): inclusive (lo, hi); None = unbounded on that side.
+# Bounds per (section, key): inclusive (lo, hi); None = unbounded on that side. A seed stays
+# below 2**62, as the experiment's and the study's do, so that seed + k (calibration episodes,
+# batched worlds) still fits the int64 the kernels count with (2**63 passed and crashed).
 _BOUNDS: dict[tuple[str, str], tuple[float | None, float | None]] = {
-    ("run", "robots"): (1, 500), ("run", "steps"): (1, 10_000_000), ("run", "seed"): (0, 2**63),
+    ("run", "robots"): (1, 500), ("run", "steps"): (1, 10_000_000), ("run", "seed"): (0, 2**62),
     ("robot", "radius"): (0.005, 1.0), ("robot", "max_speed"): (0.0, 10.0),
     ("robot", "max_turn_rate"): (0.0, 100.0), ("robot", "dt"): (1e-3, 10.0),
     ("robot", "slip"): (0.0, 1.0),

@@ -652,7 +652,10 @@ def _read_levels(image: Path, source: Path) -> tuple[np.ndarray, int]:
         with Image.open(io.BytesIO(data)) as img:
             img.load()
             return _pil_levels(img, where)
-    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as err:
+    except UnidentifiedImageError:
+        raise MapError(f"{where}: not a readable image (not PNG, PGM or another format "
+                       "Pillow knows)") from None
+    except (OSError, SyntaxError, ValueError) as err:
         raise MapError(f"{where}: not a readable image ({err})") from None
 
 

@@ -127,6 +127,7 @@ def test_config_file_and_command_line_override(tmp_path, capsys):
     ("[swarmm]\nth = 0.4\n", [], ["swarmm"]),
     ("[swarm]\nth = 2.0\n", [], ["th", "out of range"]),
     ("[run]\nseed = 'many'\n", [], ["seed", "integer"]),
+    (None, ["--seed", str(2**63)], ["seed", "out of range"]),
     ("[run]\nmode = 'inproc'\nmethod = 'levy'\n", [], ["levy", "mode 'fast' only"]),
     ("[[impairment]]\ngeometry = {range = 3}\n", [], ["geometry.range", "unknown key"]),
     ("not = [valid", [], ["not valid TOML"]),

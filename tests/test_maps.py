@@ -480,7 +480,7 @@ BAD_FILES = [
     ("m.yaml", {"m.yaml": _yaml(extra="start: [0.2, 0.47]\n")}, "inside an obstacle"),
     ("m.yaml", {"m.yaml": _yaml(extra="start: [2.0, 0.2]\n")}, "outside the map"),
     ("m.yaml", {"m.yaml": _yaml(extra="start: 3\n")}, "start must be a list of 2 numbers"),
-    ("fake.png", {"fake.png": "not a picture"}, "not a readable image"),
+    ("fake.png", {"fake.png": "not a picture"}, "not a readable image (not PNG, PGM"),
     ("dark.png", {}, "no free cell"),
     ("m.yaml", {"m.yaml": b"image: \xff\xfe\n"}, "not a text YAML"),
 ]
