@@ -28,8 +28,9 @@ INCLUDE="python3,python3-venv,ca-certificates,iproute2,iptables,procps,tini,pass
 FORCE=0
 UPGRADE=1
 
-log() { printf '[build-base] %s\n' "$*" >&2; }
-die() { log "error: $*"; exit 1; }
+SCRIPT=build-base
+# shellcheck source=deploy/common.sh
+. "$HERE/common.sh"
 
 while [ $# -gt 0 ]; do
     case "$1" in
@@ -42,16 +43,9 @@ while [ $# -gt 0 ]; do
     shift
 done
 
-command -v docker >/dev/null || die "docker CLI not found"
-docker info >/dev/null 2>&1 || die "cannot talk to the Docker daemon (docker info failed)"
+require_docker
 
-# One build at a time (several engineers/test runs share this tree and the Docker daemon).
-mkdir -p "$HERE/.build"
-exec 9>"$HERE/.build/base.lock"
-if ! flock -n 9; then
-    log "waiting for another base build to finish"
-    flock 9
-fi
+one_build_at_a_time base
 
 # The recipe hash goes into an image label: an image built from another recipe is rebuilt.
 RECIPE="suite=$SUITE variant=$VARIANT include=$INCLUDE upgrade=$UPGRADE"

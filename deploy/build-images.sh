@@ -23,8 +23,9 @@ TAG="${IMAGE:-swarmrt:latest}"
 BASE_ARGS=()
 WHEEL_ARGS=()
 
-log() { printf '[build-images] %s\n' "$*" >&2; }
-die() { log "error: $*"; exit 1; }
+SCRIPT=build-images
+# shellcheck source=deploy/common.sh
+. "$HERE/common.sh"
 
 while [ $# -gt 0 ]; do
     case "$1" in
@@ -38,16 +39,9 @@ while [ $# -gt 0 ]; do
     shift
 done
 
-command -v docker >/dev/null || die "docker CLI not found"
-docker info >/dev/null 2>&1 || die "cannot talk to the Docker daemon (docker info failed)"
+require_docker
 
-# One build at a time (several engineers/test runs share this tree and the Docker daemon).
-mkdir -p "$HERE/.build"
-exec 9>"$HERE/.build/images.lock"
-if ! flock -n 9; then
-    log "waiting for another images build to finish"
-    flock 9
-fi
+one_build_at_a_time images
 
 T0=$SECONDS
 TIMINGS=()

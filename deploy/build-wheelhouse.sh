@@ -30,8 +30,9 @@ PROJECT="$WHEELHOUSE/project"
 BUILDENV="$BUILD_DIR/buildenv"
 FORCE=0
 
-log() { printf '[build-wheelhouse] %s\n' "$*" >&2; }
-die() { log "error: $*"; exit 1; }
+SCRIPT=build-wheelhouse
+# shellcheck source=deploy/common.sh
+. "$HERE/common.sh"
 
 while [ $# -gt 0 ]; do
     case "$1" in
@@ -42,13 +43,7 @@ while [ $# -gt 0 ]; do
     shift
 done
 
-# One build at a time (several engineers/test runs share this tree and the Docker daemon).
-mkdir -p "$HERE/.build"
-exec 9>"$HERE/.build/wheelhouse.lock"
-if ! flock -n 9; then
-    log "waiting for another wheelhouse build to finish"
-    flock 9
-fi
+one_build_at_a_time wheelhouse
 
 # Target interpreter of the image: CPython 3.11 on x86_64 Linux with glibc 2.36 (bookworm).
 # pip does not expand manylinux_2_X to older glibc versions by itself, so list them all.
