@@ -424,9 +424,8 @@ class SystemAgent:
             s = self.swarms.get(sid)
             if s is None or t - s.changed < p.cooldown:
                 continue
-            reason = "pi_s chose integrate" if chosen \
-                else self._merge_reason(t, s, stats.get(sid))
-            if reason is None:
+            reason = None if chosen else self._merge_reason(t, s, stats.get(sid))
+            if reason is None and not chosen:
                 continue
             met = self._nearest_leader(t, contacts, s.leader, exclude=sid)
             if met is None:
@@ -437,9 +436,11 @@ class SystemAgent:
             into.changed = t
             into.toward = None
             del self.swarms[sid]
-            new.append(Event(t, "merge", sid, f"swarm {sid} ({len(s.members)} robots, "
-                             f"{reason}) met swarm {target} (leader {into.leader} at "
-                             f"{gap:.2f} m) and merged into it"))
+            why = f"{len(s.members)} robots" + ("" if chosen else f", {reason}")
+            detail = (f"swarm {sid} ({why}) met swarm {target} (leader {into.leader} at "
+                      f"{gap:.2f} m) and merged into it")
+            new.append(Event(t, "merge", sid, f"pi_s chose integrate: {detail}" if chosen
+                             else detail))
             if chosen:
                 return
 

@@ -656,7 +656,7 @@ def test_a_chosen_integrate_merges_the_smallest_swarm_in_contact_whatever_its_si
     events = a.step(T, c, {}, directive="integrate")
     check_table(a)
     assert [(e.kind, e.swarm) for e in events] == [("merge", 1)]  # one merge, the lowest id
-    assert "pi_s chose integrate" in events[0].detail
+    assert events[0].detail.startswith("pi_s chose integrate: swarm 1 (6 robots) met swarm 0")
     assert sorted(a.swarms) == [0, 2]
 
 
