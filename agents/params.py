@@ -91,9 +91,13 @@ class SwarmParams:
     """The leader holds for the swarm to gather at most this many steps in a row."""
     leader_leg: float = 0.20
     """Distance the leader drives per heading decision (m)."""
-    core_fraction: float = 0.7
+    core_fraction: float = 0.5
     """Members closer to the leader than this fraction of the cohesion radius are the
-    swarm's core and explore no mobility sector (score none)."""
+    swarm's core and explore no mobility sector (score none). 0.5 (0.49 m for 20 robots):
+    on the scripted T map 17 of 32 first branches happen at the junction and 6 swarms never
+    branch, against 14 and 12 with 0.7, still 3 in the corridor (0.4 puts 5 there); B - A
+    rose in Environments A and B on three seed sets (docs/experiments.md, "One parameter
+    at a time")."""
     member_hit_margin: float = 0.05
     """An IR hit or blocked drive within one body radius plus this of a member's reported
     position is that member, not an obstacle, and stays out of the hit memory (m)."""

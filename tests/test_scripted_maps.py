@@ -341,11 +341,11 @@ def test_free_swarms_branch_at_the_junction_more_often_than_before_it():
     """Method B with its own dynamics (VFH leader, PDC followers) on the T map, 32 seeds of
     2000 steps: where is the leader when its swarm first branches?
 
-    Measured: 14 of 32 within 1.2 m of the junction's centre, 3 later, further up an arm,
-    12 never (the swarm went up an arm without its members seeing the other one), and 3 in
+    Measured: 17 of 32 within 1.2 m of the junction's centre, 6 later, further up an arm,
+    6 never (the swarm went up an arm without its members seeing the other one), and 3 in
     the corridor, more than 1 m before the junction (a member out in a gap of the wall
-    memory). The test holds that: a swarm branches where the cave branches far more often
-    than anywhere before it.
+    memory); with the earlier core fraction 0.7: 14, 3, 12 and 3. The test holds that: a
+    swarm branches where the cave branches far more often than anywhere before it.
     """
     cfg = from_dict({"run": {"method": "B", "robots": N}})
     seeds = list(range(1, 33))
