@@ -79,14 +79,14 @@ def test_run_writes_every_output(tmp_path, capsys):
 
 
 def test_inproc_mode_gives_the_same_episode_as_fast(tmp_path, capsys):
-    args = ["--method", "B", "--robots", "20", "--steps", "100", "--seed", "17", "--json"]
+    args = ["--method", "B", "--robots", "20", "--steps", "100", "--seed", "22", "--json"]
     rc, stdout, err = run(capsys, *args, "--mode", "inproc", "--out", str(tmp_path / "i"))
     assert rc == 0, err
     inproc = json.loads(stdout)
     events = check_outputs(tmp_path / "i", inproc, 100)
-    assert inproc["mode"] == "inproc" and inproc["method"] == "B" and inproc["seed"] == 17
-    # seed 17 meets its first junction early: a branch at step 90 (of seeds 0..63 the only one
-    # that branches within 100 steps)
+    assert inproc["mode"] == "inproc" and inproc["method"] == "B" and inproc["seed"] == 22
+    # seed 22 meets its first junction early: a branch at step 60 (of seeds 0..63, 8 branch
+    # within 100 steps)
     assert inproc["branches"] >= 1 and events
     rc, stdout, err = run(capsys, *args, "--mode", "fast", "--out", str(tmp_path / "f"))
     assert rc == 0, err

@@ -17,10 +17,10 @@ from swarmrt.runtime.telemetry.sink import read_rrd
 
 RERUN_CLI = Path(sys.executable).with_name("rerun")
 STEPS = 120
-SEED = 17
-"""A seed whose swarm meets a junction early (a branch at step 90 in Environment A): Method B
+SEED = 22
+"""A seed whose swarm meets a junction early (a branch at step 60 in Environment A): Method B
 branches where the environment branches, so most seeds do not within 120 steps (of seeds
-0..63, only this one does within 100)."""
+0..63, 11 do; this one and seed 39 first)."""
 
 
 @pytest.fixture(scope="module", autouse=True)
