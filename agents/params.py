@@ -96,8 +96,8 @@ class SwarmParams:
     swarm's core and explore no mobility sector (score none). 0.5 (0.49 m for 20 robots):
     on the scripted T map 17 of 32 first branches happen at the junction and 6 swarms never
     branch, against 14 and 12 with 0.7, still 3 in the corridor (0.4 puts 5 there); B - A
-    rose in Environments A and B on three seed sets (docs/experiments.md, "One parameter
-    at a time")."""
+    rose in Environments A and B on three seed sets (docs/experiments.md, "The core
+    fraction, taken from 0.7 to 0.5")."""
     member_hit_margin: float = 0.05
     """An IR hit or blocked drive within one body radius plus this of a member's reported
     position is that member, not an obstacle, and stays out of the hit memory (m)."""
