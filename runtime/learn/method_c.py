@@ -379,8 +379,7 @@ class Trainer:
         policy = load_policy(candidate, self.features["system"], self.features["swarm"])
         seeds = list(range(t.validate_seed, t.validate_seed + t.validate_episodes))
         runner = FastRunner(self.cfg.run, self.grid, seeds, record=False, decider=policy)
-        for _ in range(t.episode_steps):
-            runner.step()
+        runner.run(t.episode_steps)
         rates = self._final_rates(runner)
         best = max((v["rate_mean"] for v in self.validations), default=-1.0)
         row = {"episode": self.episode, "env_steps": self.env_steps,
