@@ -80,6 +80,20 @@ def _run(cmd: list[str], timeout: float = 120, check: bool = True,
     return proc
 
 
+def compose_down(cmd: list[str], env: dict[str, str] | None = None,
+                 attempts: int = 5) -> subprocess.CompletedProcess[str]:
+    """Run a compose ``down`` command, again while the daemon is still tearing down the
+    endpoints of the containers it has just removed: on a loaded machine the first call can
+    fail with "network ... has active endpoints" (seen in CI, leaving the network and the
+    volume behind) and a second one finds them gone. Any other failure is returned at once."""
+    for attempt in range(attempts):
+        down = _run(cmd, check=False, env=env, timeout=300)
+        if down.returncode == 0 or "has active endpoints" not in down.stderr:
+            return down
+        time.sleep(1.0 + attempt)
+    return down
+
+
 def _ids(kind: str, project: str) -> list[str]:
     """IDs of the project's containers / networks / volumes, by compose label and by name."""
     label = f"label=com.docker.compose.project={project}"
@@ -409,8 +423,8 @@ def scenario(image: dict, tmp_path_factory: pytest.TempPathFactory) -> Scenario:
         _drive(sc, compose, env)
         _collect(sc, compose, env)
     finally:
-        _run([*compose, "-p", sc.project, "down", "-v", "--remove-orphans", "-t", "5"],
-             check=False, env=env, timeout=300)
+        compose_down([*compose, "-p", sc.project, "down", "-v", "--remove-orphans", "-t", "5"],
+                     env=env)
         sc.leftovers = {kind: _ids(kind, sc.project)
                         for kind in ("container", "network", "volume")}
         sc.leftovers["volume"] += sorted(

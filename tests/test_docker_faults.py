@@ -49,7 +49,7 @@ from typing import Any
 
 import pytest
 from conftest import IMAGE, ROOT, log_tracebacks, skip_or_fail
-from test_docker import BusWatch, _ids, _port, _run, compose_command
+from test_docker import BusWatch, _ids, _port, _run, compose_command, compose_down
 
 pytestmark = pytest.mark.docker
 
@@ -327,8 +327,8 @@ def measured(image: dict, tmp_path_factory: pytest.TempPathFactory) -> dict[str,
                     timeout=120)
         with open(got["log"], "a") as f:
             f.write(logs.stdout + logs.stderr)
-        _run([*compose, "-p", project, "down", "-v", "--remove-orphans", "-t", "5"],
-             check=False, env=env, timeout=300)
+        compose_down([*compose, "-p", project, "down", "-v", "--remove-orphans", "-t", "5"],
+                     env=env)
         got["leftovers"] = {kind: _ids(kind, project) for kind in ("container", "network",
                                                                    "volume")}
     return got
@@ -419,20 +419,6 @@ def _port_taken(port: int) -> bool:
         return s.connect_ex(("127.0.0.1", port)) == 0
 
 
-def bare_compose_down(env: dict[str, str], attempts: int = 5) -> subprocess.CompletedProcess:
-    """``docker-compose down -v`` as the README has it, again while the daemon is still
-    tearing down the endpoints of the containers it has just removed: on a loaded machine
-    the first call can fail with "network ... has active endpoints" (seen in CI) and a
-    second one finds them gone. Any other failure is returned at once."""
-    for attempt in range(attempts):
-        down = subprocess.run(["docker-compose", "down", "-v"], cwd=ROOT, env=env,
-                              capture_output=True, text=True, timeout=300, check=False)
-        if down.returncode == 0 or "has active endpoints" not in down.stderr:
-            return down
-        time.sleep(1.0 + attempt)
-    return down
-
-
 def test_bare_docker_compose_up_with_its_defaults(image: dict) -> None:
     compose = compose_command()
     if compose != ["docker-compose"]:
@@ -467,7 +453,7 @@ def test_bare_docker_compose_up_with_its_defaults(image: dict) -> None:
         plain = re.sub(r"\x1b\[[0-9;]*m", "", proc.stdout)  # compose colours a terminal's lines
         assert re.search(r"sim_1 +\| .*sim: 600/600 steps \(100%\)", plain), plain[-3000:]
     finally:
-        down = bare_compose_down(env)
+        down = compose_down(["docker-compose", "down", "-v"], env=env)
         shutil.rmtree(results, ignore_errors=True)
         if made_keys:
             shutil.rmtree(keys, ignore_errors=True)
