@@ -11,7 +11,14 @@ from UWB, and its swarm-mates' leader-frame positions from its swarm agent's bro
   radius, which grows with the swarm (:func:`cohesion_radius`); step out of the leader's path
   first (:func:`in_leader_path`).
 - Leader: when idle it reports ``ready``; its swarm agent answers with a heading and a leg
-  length (0: hold, let the swarm gather); the leader turns to it and drives the leg. A drive
+  length (0: hold, let the swarm gather); the leader turns to it and drives the leg, and its
+  followers make the same displacement, once per leg: the agent repeats an answer the leader
+  has not taken yet (the radio may have lost it), and a follower does not take a leg whose
+  ``answers`` it has already followed. Our first reading took every command with a leg as a
+  new one: over a link with a delay of d steps the agent answered the leader's ready reports
+  of the round trip again with other headings, the leader drove the first, its followers
+  drove them all, and the swarm came apart (Method A in Environment B fell from 26% to 14% at
+  a delay of 2 steps; docs/study.md). A drive
   stopped by one of its own members (:func:`member_ahead`) waits for it to step aside, for at
   most ``yield_wait`` steps, once the turn is done (a member ahead of the old heading is no
   reason to wait: our first reading waited before each part of the turn). Without any swarm
@@ -85,12 +92,18 @@ class RobotState(NamedTuple):
     """Leader: step since which it waits for a heading (-1: busy)."""
     waited: np.ndarray
     """Leader: steps its current drive has waited for a member in its way."""
+    followed: np.ndarray
+    """Follower: the ready report its last leg answered (the command's ``answers``; -1:
+    none); a command repeating it is not another leg."""
+    followed_leader: np.ndarray
+    """Follower: the leader whose leg that was."""
 
     @staticmethod
     def new(m: int) -> RobotState:
         """Fresh state for ``m`` robots."""
         return RobotState(np.zeros(m), np.zeros(m), np.full(m, -1, np.int64),
-                          np.full(m, -1, np.int64), np.zeros(m, np.int64))
+                          np.full(m, -1, np.int64), np.zeros(m, np.int64),
+                          np.full(m, -1, np.int64), np.full(m, -1, np.int64))
 
 
 @njit(cache=True)
@@ -388,9 +401,14 @@ def robot_step(t, seeds, rids, ir, collided, uwb_target, uwb_range, uwb_bearing,
             out_target[i] = _cycle(contact_ptr, contact_ids, i, t, rid)
         elif mode == FOLLOWER:
             state.ready_since[i] = -1
-            if (idle or decision_leg[i] > 0.0) and not np.isnan(qx):
+            fresh = (decision_answers[i] != state.followed[i]
+                     or leader[i] != state.followed_leader[i])
+            leg = decision_leg[i] if fresh and not np.isnan(qx) else 0.0
+            if leg > 0.0:
+                state.followed[i], state.followed_leader[i] = decision_answers[i], leader[i]
+            if (idle or leg > 0.0) and not np.isnan(qx):
                 _follower_move(seed, rid, t, i, qx, qy, phi, nbr_xy, lo, hi, swarm_size[i],
-                               decision_heading[i], decision_leg[i], state, lim)
+                               decision_heading[i], leg, state, lim)
             out_target[i] = leader[i]
         else:
             state.ready_since[i] = -1

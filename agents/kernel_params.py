@@ -46,7 +46,7 @@ def swarm_limits(cfg: RunConfig) -> SwarmLimits:
         trail_length=p.trail_length, pdc_radius=cfg.individual.pdc_radius,
         cohesion_factor=cfg.individual.cohesion_factor, alpha=cfg.system.alpha,
         beta=cfg.system.beta, gamma=cfg.system.gamma, radius=robot.radius,
-        max_drive=robot.max_drive)
+        max_drive=robot.max_drive, answer_patience=cfg.individual.leader_patience)
 
 
 def vfh_defaults(p: SwarmParams) -> np.ndarray:

@@ -89,6 +89,7 @@ class SwarmLimits(NamedTuple):
     gamma: float
     radius: float
     max_drive: float
+    answer_patience: int
 
 
 class SwarmMemory(NamedTuple):
@@ -121,6 +122,11 @@ class SwarmMemory(NamedTuple):
     travelled: np.ndarray
     """(S,) the leader has once been ``trail_length`` away along its path: the swarm has
     come from somewhere (before, it reports no way back)."""
+    sent_answers: np.ndarray
+    """(S,) the leader report stamp that the leg still outstanding answers (-1: none): the
+    leader has not been seen taking it yet (:func:`swarm_step`)."""
+    sent_heading: np.ndarray
+    """(S,) that leg's heading (leader frame)."""
 
     @staticmethod
     def new(slots: int, n_robots: int, memory: int) -> SwarmMemory:
@@ -134,7 +140,8 @@ class SwarmMemory(NamedTuple):
                            np.full((slots, n_robots), -1, np.int64), m.copy(), m.copy(),
                            m.copy(), m.copy(), np.full((slots, 2), np.nan), np.zeros(slots),
                            np.zeros(slots, bool), np.full(slots, -1, np.int64),
-                           np.zeros(slots, bool))
+                           np.zeros(slots, bool), np.full(slots, -1, np.int64),
+                           np.zeros(slots))
 
     def reset(self, slot: int) -> None:
         """Forget everything of one slot (the agent is bound to a new swarm)."""
@@ -151,6 +158,7 @@ class SwarmMemory(NamedTuple):
         self.course_due[slot] = False
         self.toward_stamp[slot] = -1
         self.travelled[slot] = False
+        self.sent_answers[slot] = -1
 
 
 @njit(cache=True)
@@ -389,7 +397,11 @@ def swarm_step(seeds, swarm_ids, leaders, slots, ptr, idx, toward_stamp, toward_
     A ready leader is answered once per radio round trip: its ready report stamped one step
     after the one answered was sent before the leader could have seen the answer (our first
     reading answered it again, with another heading, which the leader ignored and its
-    followers followed).
+    followers followed). A leg stays outstanding until a report shows the leader took it
+    (not ready, or moved) and is sent again, unchanged (the same heading and ``answers``),
+    to every later ready report: over a slower or lossy link the leader drives whichever copy
+    reaches it first and its followers take the leg once. After ``answer_patience`` steps
+    with no sign of it (every report of the leg lost) the agent decides anew.
 
     ``th``, ``k_e``, ``k_c`` are swarm s's heading parameters (per swarm: Method C's swarm
     policy sets them; A and B pass the config's ``lim.th``, ``lim.k_e``, ``lim.k_c``).
@@ -412,6 +424,8 @@ def swarm_step(seeds, swarm_ids, leaders, slots, ptr, idx, toward_stamp, toward_
             if lkind == DRIVE:
                 mem.leg_driven[m] += abs(lvalue)
             mem.leader_stamp[m] = stamp[lead]
+            if stamp[lead] > mem.sent_answers[m] and (not ready[lead] or odom_kind[lead] != IDLE):
+                mem.sent_answers[m] = -1  # the leader took the outstanding leg
         for k in range(lo, hi):
             j = idx[k]
             r = rid[j]
@@ -442,23 +456,38 @@ def swarm_step(seeds, swarm_ids, leaders, slots, ptr, idx, toward_stamp, toward_
             out_back[s] = np.arctan2(mem.trail[m, 1], mem.trail[m, 0])
         round_trip = mem.answered[m] < 0 or stamp[lead] > mem.answered[m] + 1
         if lead >= 0 and ready[lead] and round_trip:
-            u = uniform_at(np.uint64(seeds[s]), np.uint64(swarm_ids[s]), np.uint64(stamp[lead]),
-                           _VFH, np.uint64(0))
-            moved = mem.leg_driven[m] >= 0.5 * lim.leader_leg
-            course = mem.course[m] if mem.course_due[m] else 0.0
-            k_e_s = k_e[s] if moved or mem.course_due[m] else lim.k_e_after_stop
-            out_heading[s] = vfh_heading(mem.hx[m], mem.hy[m], mem.hw[m], lim, u, th[s], k_e_s,
-                                         k_c[s], course)
-            if mem.holding[m] >= lim.max_hold or gathered(lo, hi, idx, rep_leader, leaders[s],
-                                                           q, lim):
-                out_leg[s] = lim.leader_leg
-                mem.holding[m] = 0
-                mem.leg_driven[m] = 0.0
-                mem.course_due[m] = False
+            age = stamp[lead] - mem.sent_answers[m]
+            if mem.sent_answers[m] >= 0 and age <= lim.answer_patience:
+                out_heading[s], out_leg[s] = mem.sent_heading[m], lim.leader_leg
+                out_answers[s] = mem.sent_answers[m]
             else:
-                mem.holding[m] += 1
-            out_answers[s] = stamp[lead]
+                _decide(mem, m, s, seeds, swarm_ids, stamp[lead], lo, hi, idx, rep_leader,
+                        leaders[s], q, lim, th[s], k_e[s], k_c[s], out_heading, out_leg,
+                        out_answers)
             mem.answered[m] = stamp[lead]
+
+
+@njit(cache=True)
+def _decide(mem, m, s, seeds, swarm_ids, stamp, lo, hi, idx, rep_leader, leader, q, lim, th,
+            k_e, k_c, out_heading, out_leg, out_answers):
+    """A new answer to the leader's ready report ``stamp``: the VFH heading, and a leg once
+    the swarm has gathered (or held ``max_hold`` times), else hold (leg 0)."""
+    u = uniform_at(np.uint64(seeds[s]), np.uint64(swarm_ids[s]), np.uint64(stamp), _VFH,
+                   np.uint64(0))
+    moved = mem.leg_driven[m] >= 0.5 * lim.leader_leg
+    course = mem.course[m] if mem.course_due[m] else 0.0
+    k_e_s = k_e if moved or mem.course_due[m] else lim.k_e_after_stop
+    out_heading[s] = vfh_heading(mem.hx[m], mem.hy[m], mem.hw[m], lim, u, th, k_e_s, k_c,
+                                 course)
+    out_answers[s] = stamp
+    if mem.holding[m] >= lim.max_hold or gathered(lo, hi, idx, rep_leader, leader, q, lim):
+        out_leg[s] = lim.leader_leg
+        mem.sent_answers[m], mem.sent_heading[m] = stamp, out_heading[s]
+        mem.holding[m] = 0
+        mem.leg_driven[m] = 0.0
+        mem.course_due[m] = False
+    else:
+        mem.holding[m] += 1
 
 
 @njit(cache=True)

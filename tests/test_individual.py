@@ -328,6 +328,40 @@ def test_followers_make_the_leaders_leg_with_it(heading):
     assert np.allclose(move, 0.2 * np.array([math.cos(heading), math.sin(heading)]))
 
 
+def _follower_path(commands: dict[int, tuple[int, int]], steps: int = 30) -> np.ndarray:
+    """Positions of three followers over ``steps`` steps; ``commands`` maps a step to the
+    (answers, leader) of the leg command they hear then (else a command with no leg)."""
+    bots = Robots([(-0.6, 0.3), (0.1, -0.5), (-0.2, -0.9)], heading=[0.5, -1.0, 3.0], seed=8)
+    bots.neighbours = False
+    path = []
+    for t in range(steps):
+        answers, leader = commands.get(t, (-1, 0))
+        leg = 0.2 if answers >= 0 else 0.0
+        bots.leader[:] = leader
+        bots.cmd.update(heading=np.full(3, 1.2), leg=np.full(3, leg),
+                        answers=np.full(3, answers), age=np.ones(3, int))
+        bots.step(t)
+        path.append(bots.xy.copy())
+    return np.array(path)
+
+
+def test_followers_take_each_leg_once_however_often_it_is_repeated():
+    # over a slow or lossy link the swarm agent repeats an answer until the leader is seen
+    # taking it: the copies are one leg, not one each (the leader drives it once)
+    once = _follower_path({0: (0, 0)})
+    repeated = _follower_path({t: (0, 0) for t in range(0, 30, 2)})
+    assert np.array_equal(once, repeated)
+    another = _follower_path({0: (0, 0), 12: (11, 0)})  # a new answer is a new leg
+    assert np.array_equal(another[:12], once[:12]) and not np.array_equal(another, once)
+
+
+def test_a_follower_takes_a_new_leaders_leg_whatever_it_answers():
+    # answers are stamps of the leader's own reports: another leader's may repeat a value
+    once = _follower_path({0: (0, 0)})
+    new_leader = _follower_path({0: (0, 0), 12: (0, 5)})
+    assert not np.array_equal(new_leader, once)
+
+
 def test_a_leader_waits_for_a_member_in_its_way_then_gives_up():
     bots = leader_bot()
     bots.step(0)

@@ -137,11 +137,14 @@ def test_loss_acts_from_the_announced_step_in_every_process(lossy):
 
 
 class Answers:
-    """Every swarm command on the bus: (its step, the leader report stamp it answers)."""
+    """Every answer on the bus: (the step of the swarm command that first carries it, the
+    leader report stamp it answers). A leg the leader has not been seen taking is sent again
+    unchanged; those copies are not new answers."""
 
     def __init__(self, run: Run) -> None:
         self.lock = threading.Lock()
         self.seen: list[tuple[int, int]] = []
+        self._first: set[tuple[int, int]] = set()
         run.bus.subscribe(run.keys.all_swarm_cmds(), self._on_cmd)
 
     def _on_cmd(self, _key: str, payload: bytes) -> None:
@@ -149,9 +152,12 @@ class Answers:
             msg = codec.decode(payload, "swarm_cmd")
         except codec.Rejected:
             return
+        answer = (msg["swarm"], msg["answers"])
         if msg["answers"] >= 0:
             with self.lock:
-                self.seen.append((msg["step"], msg["answers"]))
+                if answer not in self._first:
+                    self._first.add(answer)
+                    self.seen.append((msg["step"], msg["answers"]))
 
     def lags(self, lo: int, hi: int) -> list[tuple[int, int]]:
         """(step, step - answered stamp) of the answers sent in steps lo..hi-1."""

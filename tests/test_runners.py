@@ -220,9 +220,9 @@ def test_a_rule_that_never_acts_changes_nothing(method_b_fast):
 
 
 def test_fast_equals_inproc_with_the_geometry_radio_in_a_cave():
-    # seed 6: the swarm goes deep enough into the tube that robots lose the base station
-    # (from step 510), which is what this test is about
-    cfg = config("B", env="C", seed=6, impairment=[{"geometry": {}}, {"loss": 0.05}])
+    # seed 8: the swarm goes deep enough into the tube that robots lose the base station
+    # (from step 470), which is what this test is about
+    cfg = config("B", env="C", seed=8, impairment=[{"geometry": {}}, {"loss": 0.05}])
     runner = inproc_runner(cfg, 700)
     a = fast(cfg, 700)[0]
     assert_same(a, runner.record)

@@ -295,29 +295,61 @@ def test_leader_holds_until_gathered_then_gets_a_leg():
     sw = OneSwarm(n=4, max_hold=3)
     sw.q[1:] = [(1.5, 0.0), (0.0, 1.5), (-1.5, 0.0)]  # nobody near the leader
     sw.ready[0] = True
-    legs = []
+    legs, answers = [], []
     for stamp in range(0, 10, 2):  # one answer per radio round trip (see the next test)
         out = sw.step(stamp)
-        assert out["answers"][0] == stamp
+        answers.append(int(out["answers"][0]))
         legs.append(out["leg"][0])
-    assert legs == [0.0, 0.0, 0.0, LIM.leader_leg, 0.0]  # max_hold holds, then it moves on
+    assert legs == [0.0, 0.0, 0.0, LIM.leader_leg, LIM.leader_leg]  # max_hold holds, then a leg
+    assert answers == [0, 2, 4, 6, 6]  # ... sent again while the leader is still ready
+    sw.ready[0] = False  # the leader took it
+    assert sw.step(10)["answers"][0] == -1  # a busy leader gets no decision
+    sw.ready[0] = True
     sw.q[1:] = [(0.3, 0.0), (0.0, 0.3), (1.5, 0.0)]  # 2 of 3 located members gathered
-    assert sw.step(10)["leg"][0] == LIM.leader_leg
-    out = sw.step(10)
-    assert out["answers"][0] == -1  # a stale (already answered) leader report: no decision
-    sw.ready[0] = False
     out = sw.step(12)
-    assert out["answers"][0] == -1 and out["leg"][0] == 0.0  # a busy leader gets no decision
+    assert out["leg"][0] == LIM.leader_leg and out["answers"][0] == 12
+    out = sw.step(12)
+    assert out["answers"][0] == -1  # a stale (already answered) leader report: no decision
 
 
 def test_a_ready_leader_is_answered_once_per_round_trip():
     sw = OneSwarm(n=2)
     sw.q[1] = (0.3, 0.0)
     sw.ready[0] = True
-    answered = [int(sw.step(stamp)["answers"][0]) for stamp in range(6)]
+    outs = [sw.step(stamp) for stamp in range(6)]
     # the answer to report 0 goes out at step 1; the leader's report 1 was sent before it
-    # could see it: answering that one too would send a second heading it never drives
-    assert answered == [0, -1, 2, -1, 4, -1]
+    # could see it: answering that one too would send a second heading it never drives.
+    # Report 2 still says ready: the answer is late or lost, and goes again unchanged
+    assert [int(o["answers"][0]) for o in outs] == [0, -1, 0, -1, 0, -1]
+    assert {float(o["heading"][0]) for o in outs[::2]} == {float(outs[0]["heading"][0])}
+
+
+def test_an_outstanding_leg_ends_when_the_leader_is_seen_taking_it():
+    def answers_at_2_and_4(ready_at_2: bool, odometry_at_2: int) -> tuple[int, int]:
+        sw = OneSwarm(n=2)
+        sw.q[1] = (0.3, 0.0)
+        sw.ready[0] = True
+        assert sw.step(0)["leg"][0] == LIM.leader_leg  # a leg answering report 0
+        sw.ready[0], sw.kind[0] = ready_at_2, odometry_at_2
+        sw.value[0] = 0.05 if odometry_at_2 == DRIVE else 0.0
+        at_2 = int(sw.step(2)["answers"][0])
+        sw.ready[0], sw.kind[0], sw.value[0] = True, IDLE, 0.0
+        return at_2, int(sw.step(4)["answers"][0])
+
+    assert answers_at_2_and_4(False, ROTATE) == (-1, 4)  # busy turning, then a new leg
+    assert answers_at_2_and_4(True, DRIVE) == (2, 2)  # it drove (its busy reports lost): new
+    assert answers_at_2_and_4(True, IDLE) == (0, 0)  # no sign of it: the same leg again
+
+
+def test_a_leg_never_seen_taken_is_decided_anew_after_the_leaders_patience():
+    sw = OneSwarm(n=2)
+    sw.q[1] = (0.3, 0.0)
+    sw.ready[0] = True
+    answered = [int(sw.step(stamp)["answers"][0]) for stamp in range(0, 40, 2)]
+    patience = LIM.answer_patience
+    assert answered[0] == 0 and set(answered[1:]) <= {0} | set(range(patience + 1, 40))
+    fresh = [a for a in answered if a > 0]
+    assert fresh and fresh[0] == next(s for s in range(0, 40, 2) if s > patience)
 
 
 def _spread_after_leg(blocked: bool, **changes) -> float:

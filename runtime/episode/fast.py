@@ -301,7 +301,9 @@ class FastRunner:
         r = np.maximum(row, 0)
         m = len(row)
         if len(out.heading):
-            heading, leg, answers = out.heading[r], out.leg[r], np.where(has, out.answers[r], -1)
+            heading = np.where(has, out.heading[r], 0.0)
+            leg = np.where(has, out.leg[r], 0.0)
+            answers = np.where(has, out.answers[r], -1)
         else:
             heading, leg, answers = np.zeros(m), np.zeros(m), np.full(m, -1)
         nbr_ptr, nbr_xy = neighbour_lists(self.rids, row, out.broadcast_ptr, out.broadcast_ids,
