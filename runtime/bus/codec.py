@@ -824,7 +824,8 @@ SCHEMAS: dict[str, Schema] = {
             _maybe_id("leader", "leader robot"),
             _angle("heading", "heading decision for the leader, in the leader's frame"),
             Float("leg", 0.0, COORD, "distance the leader drives [m]; 0: hold (gather)"),
-            Int("answers", -1, MAX_STEP, "stamp of the leader report it answers; -1: none"),
+            Int("answers", -1, MAX_STEP, "stamp of the leader report it answers (a leg the "
+                "leader has not been seen taking is sent again with the same value); -1: none"),
             _members(),
             ListOf("located", _robot("member"), MAX_MEMBERS, "members with a known position"),
             ListOf("positions", Float("coord", -COORD, COORD), 2 * MAX_MEMBERS,
