@@ -17,12 +17,12 @@ from UWB, and its swarm-mates' leader-frame positions from its swarm agent's bro
   ``answers`` it has already followed. Our first reading took every command with a leg as a
   new one: over a link with a delay of d steps the agent answered the leader's ready reports
   of the round trip again with other headings, the leader drove the first, its followers
-  drove them all, and the swarm came apart (Method A in Environment B fell from 26% to 14% at
-  a delay of 2 steps; docs/study.md). A drive
-  stopped by one of its own members (:func:`member_ahead`) waits for it to step aside, for at
-  most ``yield_wait`` steps, once the turn is done (a member ahead of the old heading is no
-  reason to wait: our first reading waited before each part of the turn). Without any swarm
-  command for ``leader_patience`` steps it walks on its own.
+  drove them all, and the swarm came apart (in the study, docs/study.md, a delay of 2 steps
+  took Method A's median in Environment B from 23.5% to 14.6%; with this rule, to 21.6%).
+  A drive stopped by one of its own members (:func:`member_ahead`) waits for it to step
+  aside, for at most ``yield_wait`` steps, once the turn is done (a member ahead of the old
+  heading is no reason to wait: our first reading waited before each part of the turn).
+  Without any swarm command for ``leader_patience`` steps it walks on its own.
 
 The paper says PDC "suppresses congestion in high-density regions" and keeps the swarm
 cohesive; it gives no radii. Our first reading (a fixed 0.6 m cohesion radius, followers that
