@@ -38,6 +38,7 @@ import sys
 import threading
 import time
 import uuid
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -80,18 +81,54 @@ def _run(cmd: list[str], timeout: float = 120, check: bool = True,
     return proc
 
 
-def compose_down(cmd: list[str], env: dict[str, str] | None = None,
-                 attempts: int = 5) -> subprocess.CompletedProcess[str]:
-    """Run a compose ``down`` command, again while the daemon is still tearing down the
+@dataclass
+class Down:
+    """What a compose ``down`` did: its process, and the project's networks the Docker daemon
+    would not remove although no container is attached to them (a stale endpoint count in
+    the daemon, seen in CI after a fault run on a loaded machine: the network stayed,
+    "has active endpoints", with no container attached, ten minutes later)."""
+
+    proc: subprocess.CompletedProcess[str]
+    daemon_leaked: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        """Everything was removed, or all that is left is networks the daemon leaked."""
+        return self.proc.returncode == 0 or bool(self.daemon_leaked)
+
+
+def compose_down(cmd: list[str], project: str, env: dict[str, str] | None = None,
+                 attempts: int = 5) -> Down:
+    """Run a compose ``down -v`` command, again while the daemon is still tearing down the
     endpoints of the containers it has just removed: on a loaded machine the first call can
-    fail with "network ... has active endpoints" (seen in CI, leaving the network and the
-    volume behind) and a second one finds them gone. Any other failure is returned at once."""
+    fail with "network ... has active endpoints" and a later one finds them gone. If it
+    still fails so, and no container is attached to any of the project's networks, those
+    networks are the daemon's leak, not the project's: they are named (a warning), and the
+    project's volumes, which compose would have removed next, are removed here. Any other
+    failure is returned at once."""
     for attempt in range(attempts):
         down = _run(cmd, check=False, env=env, timeout=300)
         if down.returncode == 0 or "has active endpoints" not in down.stderr:
-            return down
+            return Down(down)
         time.sleep(1.0 + attempt)
-    return down
+    networks = _ids("network", project)
+    attached = [n for n in networks if json.loads(_run(
+        ["docker", "network", "inspect", "--format", "{{json .Containers}}", n]).stdout)]
+    if attached or _ids("container", project):
+        return Down(down)
+    for volume in _ids("volume", project):
+        _run(["docker", "volume", "rm", volume], check=False)
+    warnings.warn(f"the Docker daemon keeps networks {networks} of {project} with no container "
+                  "attached: 'docker network rm' says 'has active endpoints' (a stale endpoint "
+                  "in the daemon, not a container of the project)", stacklevel=2)
+    return Down(down, networks)
+
+
+def leftovers(project: str, down: Down) -> dict[str, list[str]]:
+    """The project's containers, networks (but those the daemon leaked) and volumes."""
+    out = {kind: _ids(kind, project) for kind in ("container", "network", "volume")}
+    out["network"] = [n for n in out["network"] if n not in down.daemon_leaked]
+    return out
 
 
 def _ids(kind: str, project: str) -> list[str]:
@@ -423,10 +460,9 @@ def scenario(image: dict, tmp_path_factory: pytest.TempPathFactory) -> Scenario:
         _drive(sc, compose, env)
         _collect(sc, compose, env)
     finally:
-        compose_down([*compose, "-p", sc.project, "down", "-v", "--remove-orphans", "-t", "5"],
-                     env=env)
-        sc.leftovers = {kind: _ids(kind, sc.project)
-                        for kind in ("container", "network", "volume")}
+        down = compose_down([*compose, "-p", sc.project, "down", "-v", "--remove-orphans",
+                             "-t", "5"], sc.project, env=env)
+        sc.leftovers = leftovers(sc.project, down)
         sc.leftovers["volume"] += sorted(
             v for v in sc.volumes - set(sc.leftovers["volume"])
             if _run(["docker", "volume", "inspect", v], check=False).returncode == 0)

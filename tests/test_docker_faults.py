@@ -49,7 +49,7 @@ from typing import Any
 
 import pytest
 from conftest import IMAGE, ROOT, log_tracebacks, skip_or_fail
-from test_docker import BusWatch, _ids, _port, _run, compose_command, compose_down
+from test_docker import BusWatch, _ids, _port, _run, compose_command, compose_down, leftovers
 
 pytestmark = pytest.mark.docker
 
@@ -327,10 +327,9 @@ def measured(image: dict, tmp_path_factory: pytest.TempPathFactory) -> dict[str,
                     timeout=120)
         with open(got["log"], "a") as f:
             f.write(logs.stdout + logs.stderr)
-        compose_down([*compose, "-p", project, "down", "-v", "--remove-orphans", "-t", "5"],
-                     env=env)
-        got["leftovers"] = {kind: _ids(kind, project) for kind in ("container", "network",
-                                                                   "volume")}
+        down = compose_down([*compose, "-p", project, "down", "-v", "--remove-orphans", "-t",
+                             "5"], project, env=env)
+        got["leftovers"] = leftovers(project, down)
     return got
 
 
@@ -453,10 +452,9 @@ def test_bare_docker_compose_up_with_its_defaults(image: dict) -> None:
         plain = re.sub(r"\x1b\[[0-9;]*m", "", proc.stdout)  # compose colours a terminal's lines
         assert re.search(r"sim_1 +\| .*sim: 600/600 steps \(100%\)", plain), plain[-3000:]
     finally:
-        down = compose_down(["docker-compose", "down", "-v"], env=env)
+        down = compose_down(["docker-compose", "down", "-v"], project, env=env)
         shutil.rmtree(results, ignore_errors=True)
         if made_keys:
             shutil.rmtree(keys, ignore_errors=True)
-    assert down.returncode == 0, down.stderr
-    assert {kind: _ids(kind, project) for kind in ("container", "network", "volume")} == \
-        {"container": [], "network": [], "volume": []}
+    assert down.ok, down.proc.stderr
+    assert leftovers(project, down) == {"container": [], "network": [], "volume": []}
