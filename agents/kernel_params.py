@@ -34,7 +34,9 @@ def swarm_limits(cfg: RunConfig) -> SwarmLimits:
     and the s_m weights of the system level."""
     robot, sensors, p = cfg.robot, cfg.sensors, cfg.swarm
     return SwarmLimits(
-        sectors=p.sectors, th=p.th, k_e=p.k_e, k_e_after_stop=p.k_e_after_stop, k_c=p.k_c,
+        sectors=p.sectors, th=p.th, k_e=p.k_e, k_e_after_stop=p.k_e_after_stop,
+        stopped_back_weight=p.stopped_back_weight, stopped_back_cone=p.stopped_back_cone,
+        stopped_back_lift=p.stopped_back_lift, k_c=p.k_c,
         decay=p.decay,
         hit_range=p.hit_range, score_smoothing=p.score_smoothing,
         min_evidence=p.min_evidence, motion_sigma=p.motion_sigma,

@@ -65,6 +65,17 @@ class SwarmParams:
     flat, a dead end may be left the way the swarm came. The paper keeps P_e after every leg
     (k_e). Values between ask for the open direction nearest the blocked one (a wall followed,
     a narrow exit taken); measured in docs/experiments.md, "What we tried"."""
+    stopped_back_weight: float = 1.0
+    """For the decision after a leg blocked before half its length, P_e's weight on the
+    sectors within ``stopped_back_cone`` of the way the swarm came (the trail bearing), while
+    fewer than ``stopped_back_lift`` legs in a row were blocked. 1 (the default): no weight,
+    P_e stays flat. Below 1: a leader blocked once keeps going on rather than back (a neck's
+    funnel), and after repeated blocks may go back (a dead end's way out); measured and not
+    kept: docs/experiments.md, "Not turning back after a stopped leg"."""
+    stopped_back_cone: float = 1.2
+    """Half-width (rad) of the back cone ``stopped_back_weight`` applies to."""
+    stopped_back_lift: int = 2
+    """The back weight applies to the 1st .. (lift - 1)-th blocked leg in a row."""
     k_c: float = 5.0
     """Steepness of the fuzzy soft threshold (collision suppression, paper default 5.0)."""
     decay: float = 0.97

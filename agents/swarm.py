@@ -66,6 +66,9 @@ class SwarmLimits(NamedTuple):
     th: float
     k_e: float
     k_e_after_stop: float
+    stopped_back_weight: float
+    stopped_back_cone: float
+    stopped_back_lift: int
     k_c: float
     decay: float
     hit_range: float
@@ -127,6 +130,8 @@ class SwarmMemory(NamedTuple):
     leader has not been seen taking it yet (:func:`swarm_step`)."""
     sent_heading: np.ndarray
     """(S,) that leg's heading (leader frame)."""
+    stops_in_row: np.ndarray
+    """(S,) how many of the last legs in a row were blocked before half their length."""
 
     @staticmethod
     def new(slots: int, n_robots: int, memory: int) -> SwarmMemory:
@@ -141,7 +146,7 @@ class SwarmMemory(NamedTuple):
                            m.copy(), m.copy(), np.full((slots, 2), np.nan), np.zeros(slots),
                            np.zeros(slots, bool), np.full(slots, -1, np.int64),
                            np.zeros(slots, bool), np.full(slots, -1, np.int64),
-                           np.zeros(slots))
+                           np.zeros(slots), np.zeros(slots, np.int64))
 
     def reset(self, slot: int) -> None:
         """Forget everything of one slot (the agent is bound to a new swarm)."""
@@ -159,6 +164,7 @@ class SwarmMemory(NamedTuple):
         self.toward_stamp[slot] = -1
         self.travelled[slot] = False
         self.sent_answers[slot] = -1
+        self.stops_in_row[slot] = 0
 
 
 @njit(cache=True)
@@ -249,15 +255,21 @@ def select_heading(r, theta, u):
 
 
 @njit(cache=True)
-def vfh_heading(hx, hy, hw, lim, u, th, k_e, k_c, course):
+def vfh_heading(hx, hy, hw, lim, u, th, k_e, k_c, course, back=np.nan, back_weight=1.0):
     """The whole VFH + fuzzy chain: memory -> D -> P_d, P_e -> R -> theta_selected.
 
     ``course`` is the previous heading P_e is centred on (leader frame; 0: its own heading).
+    P_e is weighted ``back_weight`` on the sectors within ``lim.stopped_back_cone`` of
+    ``back`` (NaN: nowhere).
     """
     theta = sector_centres(lim.sectors)
     d = obstacle_histogram(hx, hy, hw, lim.sectors, lim.hit_range)
-    r = final_histogram(traversability(d), exploration_improvement(theta, course, k_e), th,
-                        k_c)
+    p_e = exploration_improvement(theta, course, k_e)
+    if not np.isnan(back) and back_weight != 1.0:
+        for i in range(lim.sectors):
+            if abs(wrap(theta[i] - back)) <= lim.stopped_back_cone:
+                p_e[i] *= back_weight
+    r = final_histogram(traversability(d), p_e, th, k_c)
     return wrap(select_heading(r, theta, u))
 
 
@@ -475,13 +487,19 @@ def _decide(mem, m, s, seeds, swarm_ids, stamp, lo, hi, idx, rep_leader, leader,
     u = uniform_at(np.uint64(seeds[s]), np.uint64(swarm_ids[s]), np.uint64(stamp), _VFH,
                    np.uint64(0))
     moved = mem.leg_driven[m] >= 0.5 * lim.leader_leg
+    stops = 0 if moved else mem.stops_in_row[m] + 1
     course = mem.course[m] if mem.course_due[m] else 0.0
     k_e_s = k_e if moved or mem.course_due[m] else lim.k_e_after_stop
+    back = np.nan
+    if not moved and not mem.course_due[m] and stops < lim.stopped_back_lift \
+            and mem.travelled[m] and not np.isnan(mem.trail[m, 0]):
+        back = np.arctan2(mem.trail[m, 1], mem.trail[m, 0])
     out_heading[s] = vfh_heading(mem.hx[m], mem.hy[m], mem.hw[m], lim, u, th, k_e_s, k_c,
-                                 course)
+                                 course, back, lim.stopped_back_weight)
     out_answers[s] = stamp
     if mem.holding[m] >= lim.max_hold or gathered(lo, hi, idx, rep_leader, leader, q, lim):
         out_leg[s] = lim.leader_leg
+        mem.stops_in_row[m] = stops
         mem.sent_answers[m], mem.sent_heading[m] = stamp, out_heading[s]
         mem.holding[m] = 0
         mem.leg_driven[m] = 0.0

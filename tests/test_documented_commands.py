@@ -137,6 +137,9 @@ RUN_BY: dict[str, str] = {
         "tests/test_experiment.py::test_changed_config_into_the_same_dir_is_an_error",
     "swarmrt experiment": "tests/test_experiment.py::test_smoke_writes_every_output",
     "swarmrt experiment experiments/stopped_leg.toml --workers 2": "tests/test_experiment.py::test_the_stopped_leg_experiment_runs_the_papers_p_e",
+    "swarmrt experiment experiments/stopped_back.toml --workers 2": "tests/test_experiment.py::test_the_stopped_back_experiment_changes_the_episode",
+    ".venv/bin/python experiments/what_if_walls.py --env C --range 1.0 --set swarm.k_e_after_stop=1.0 --against":
+        "tests/test_what_if_walls.py::test_range_zero_is_the_plain_run_and_the_row_is_printed",
     "swarmrt experiment experiments/open_directions.toml --workers 2":
         "tests/test_experiment.py::test_the_open_directions_experiment_changes_b_and_not_a",
     "swarmrt calibrate --episodes 256": f"{_HERE}::test_calibrate_on_a_tiny_budget_from_the_cli",

@@ -537,6 +537,26 @@ def test_the_stopped_leg_experiment_runs_the_papers_p_e(tmp_path: Path) -> None:
     assert paper.keys() == stopped.keys() and paper != stopped
 
 
+def test_the_stopped_back_experiment_changes_the_episode(tmp_path: Path) -> None:
+    """experiments/stopped_back.toml (docs/experiments.md, "Not turning back after a stopped
+    leg") at a test's scale: its runs carry the back weight, which changes the episodes."""
+    config = ROOT / "experiments" / "stopped_back.toml"
+    out = tmp_path / "back"
+    args = ["--workers", "1", "--episodes", "1", "--steps", "300"]
+    assert cli.main(["experiment", str(config), "--out", str(out), *args]) == 0
+    assert '"stopped_back_weight": 0.3' in (out / "experiment.json").read_text()
+    plain = tmp_path / "plain.toml"
+    plain.write_text(config.read_text().replace("stopped_back_weight = 0.3", ""))
+    assert cli.main(["experiment", str(plain), "--out", str(tmp_path / "plain"), *args]) == 0
+
+    def finals(where: Path) -> dict[str, str]:
+        text = (where / "runs.csv").read_text()
+        return {r["env"] + r["method"]: r["final_exploration_rate"]
+                for r in csv.DictReader(io.StringIO(text))}
+
+    assert finals(tmp_path / "plain") != finals(out)
+
+
 def test_the_open_directions_experiment_changes_b_and_not_a(tmp_path: Path) -> None:
     """experiments/open_directions.toml (docs/experiments.md, "What we tried") at a test's
     scale: its runs carry direction_needs_score = false, which changes Method B's episodes

@@ -378,6 +378,44 @@ def test_k_e_after_stop_keeps_p_e_after_a_blocked_leg():
     assert math.radians(40) < loose < _spread_after_leg(True) + 1e-9
 
 
+def _headings_after_blocked_legs(stops_before: int, **changes) -> np.ndarray:
+    """Headings drawn after a blocked leg that follows ``stops_before`` blocked legs in a
+    row, by a swarm that came from behind (its trail 1 m straight back)."""
+    out = []
+    for stamp in range(1, 200):
+        sw = OneSwarm(n=2, **changes)
+        sw.q[1] = (0.3, 0.0)
+        sw.ready[0] = True
+        sw.mem.leg_driven[0] = 0.0
+        sw.mem.stops_in_row[0] = stops_before
+        sw.mem.trail[0] = (-LIM.trail_length, 0.0)
+        sw.mem.travelled[0] = True
+        out.append(sw.step(stamp)["heading"][0])
+    return np.abs(np.array(out))
+
+
+def test_the_back_weight_keeps_a_once_blocked_leader_from_the_way_it_came():
+    """``stopped_back_weight`` (not the default) weighs P_e's back cone after a blocked leg,
+    until ``stopped_back_lift`` blocked legs in a row; the default leaves P_e flat."""
+    cone = LIM.stopped_back_cone
+    back = np.pi - _headings_after_blocked_legs(0, stopped_back_weight=0.0)
+    assert back.min() > cone - np.pi / LIM.sectors  # no heading in the back cone
+    assert (np.pi - _headings_after_blocked_legs(1, stopped_back_weight=0.0)).min() < cone
+    assert (np.pi - _headings_after_blocked_legs(0)).min() < cone  # the default: flat
+    sw = OneSwarm(n=2, stopped_back_weight=0.0)
+    sw.q[1] = (0.3, 0.0)
+    sw.ready[0] = True
+    sw.mem.leg_driven[0] = 0.0
+    sw.step(1)
+    assert sw.mem.stops_in_row[0] == 1  # a blocked leg counted when the next one is sent
+    sw.mem.leg_driven[0] = LIM.leader_leg
+    sw.ready[0] = False
+    sw.step(3)
+    sw.ready[0] = True
+    sw.step(5)
+    assert sw.mem.stops_in_row[0] == 0  # a free leg ends the run of blocked ones
+
+
 def test_stuck_member_scores_below_a_moving_one():
     sw = OneSwarm(n=3)
     sw.q[1], sw.q[2] = (0.3, 0.0), (-0.3, 0.0)
