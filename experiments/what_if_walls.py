@@ -5,7 +5,8 @@ IR, and a memory of the hits its members happen to make) or its decision rule (V
 P_e). This separates the two: every step, before the swarm agents decide, each one's hit memory
 is replaced by the true walls around its leader: one hit per ray, ``--rays`` rays all round,
 at the first occupied point within ``--range`` metres (weight 1, then faded and weighted by
-nearness as any hit). Nothing else changes; with ``--range 0`` it is the plain run.
+nearness as any hit; the hits the members report that step are added as usual). Nothing
+else changes; with ``--range 0`` it is the plain run.
 
     python experiments/what_if_walls.py --env C --seeds 4000:4060 --range 1.0 \\
         --set swarm.k_e_after_stop=1.0
