@@ -102,10 +102,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--against", action="store_true",
                     help="also run the plain run (--range 0) and test the paired change")
     args = ap.parse_args(argv)
+    if args.steps < 1 or args.rays < 1 or args.wall_range < 0:
+        ap.error("--steps and --rays must be positive and --range not negative")
     first, _, stop = args.seeds.partition(":")
-    seeds = list(range(int(first), int(stop)))
-    results = run(args.env, args.method, seeds, args.steps, args.wall_range, args.rays,
-                  args.sets)
+    try:
+        seeds = list(range(int(first), int(stop)))
+        if not seeds:
+            raise ValueError
+    except ValueError:
+        ap.error(f"--seeds wants first:stop with first < stop, got {args.seeds!r}")
+    try:
+        results = run(args.env, args.method, seeds, args.steps, args.wall_range, args.rays,
+                      args.sets)
+    except ValueError as err:  # a bad map name or config value (MapError, ConfigError)
+        ap.error(str(err))
     rates = [100 * r["final_exploration_rate"] for r in results]
     q1, med, q3 = quartiles(rates)
     row = {"env": args.env, "method": args.method, "range": args.wall_range, "set": args.sets,

@@ -65,6 +65,13 @@ def test_range_zero_is_the_plain_run_and_the_row_is_printed(what_if, capsys) -> 
     assert lines[0].startswith("env B method A range 1.0")
 
 
-def test_a_malformed_override_is_a_clear_error(what_if) -> None:
+def test_bad_input_is_a_clear_error(what_if, capsys) -> None:
     with pytest.raises(SystemExit, match=r"section\.key=value"):
         what_if.main(["--set", "k_e_after_stop"])
+    for args, said in ((["--seeds", "10:5"], "--seeds wants first:stop"),
+                       (["--env", "Z"], "Z"),
+                       (["--set", "swarm.th=7"], "out of range"),
+                       (["--rays", "0"], "must be positive")):
+        with pytest.raises(SystemExit) as exit_:
+            what_if.main([*args, "--steps", "5"])
+        assert exit_.value.code == 2 and said in capsys.readouterr().err
