@@ -26,6 +26,7 @@ import sys
 
 import numpy as np
 
+from swarmrt.agents.params import SwarmParams
 from swarmrt.runtime import config
 from swarmrt.runtime.episode.fast import FastRunner
 from swarmrt.runtime.lab.stats import quartiles, wilcoxon_signed_rank
@@ -81,7 +82,7 @@ def run(env: str, method: str, seeds: list[int], steps: int, wall_range: float, 
     data = _overrides(sets)
     data.setdefault("run", {})["method"] = method
     data.setdefault("swarm", {})
-    data["swarm"]["memory"] = max(int(data["swarm"].get("memory", 96)), rays)
+    data["swarm"]["memory"] = max(int(data["swarm"].get("memory", SwarmParams().memory)), rays)
     cfg = config.from_dict(data)
     runner = WallOracleRunner(cfg, builtin_map(env), seeds, wall_range=wall_range, rays=rays)
     runner.run(steps)
