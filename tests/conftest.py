@@ -1,7 +1,9 @@
 """Shared fixtures: the swarmrt image, built once per session for the docker tests.
 
 Docker tests skip when Docker is unusable, unless REQUIRE_DOCKER=1 (CI), which turns that
-into a failure.
+into a failure. The build starts in the background as soon as the collected tests show that
+one of them needs the image, so that it runs beside the tests before them (a cold build is a
+few minutes of downloads and unpacking, mostly not CPU); the ``image`` fixture waits for it.
 """
 
 from __future__ import annotations
@@ -9,7 +11,9 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import signal
 import subprocess
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -45,29 +49,66 @@ def skip_or_fail(reason: str) -> None:
     pytest.skip(f"{reason} (set REQUIRE_DOCKER=1 to fail instead)")
 
 
+class ImageBuild:
+    """deploy/build-images.sh running in the background, its output in an unnamed file."""
+
+    def __init__(self) -> None:
+        self.output = tempfile.TemporaryFile(mode="w+")  # noqa: SIM115 (closed in stop())
+        self.proc = subprocess.Popen([str(BUILD_SCRIPT), "--tag", IMAGE], cwd=ROOT,
+                                     stdout=self.output, stderr=subprocess.STDOUT, text=True,
+                                     start_new_session=True)
+
+    def wait(self, timeout: float) -> tuple[int, str]:
+        """The build's exit code and output; raises TimeoutExpired."""
+        code = self.proc.wait(timeout=timeout)
+        self.output.seek(0)
+        return code, self.output.read()
+
+    def stop(self) -> None:
+        """End the build and its children if it is still running (the session ended before
+        any test needed the image)."""
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+        self.output.close()
+
+
+_build: ImageBuild | None = None
+
+
+def pytest_collection_finish(session: pytest.Session) -> None:
+    """Start the image build when a collected test needs the ``image`` fixture."""
+    global _build
+    if session.config.option.collectonly:
+        return
+    needs_image = any("image" in getattr(item, "fixturenames", ()) for item in session.items)
+    if needs_image and _build is None and docker_unusable_reason() is None:
+        _build = ImageBuild()
+
+
+def pytest_sessionfinish(session: pytest.Session) -> None:
+    if _build is not None:
+        _build.stop()
+
+
 @pytest.fixture(scope="session")
 def image() -> dict:
-    """Build the images once per session; returns `docker image inspect` of IMAGE."""
+    """The images, built once per session; returns `docker image inspect` of IMAGE."""
+    global _build
     reason = docker_unusable_reason()
     if reason is not None:
         skip_or_fail(f"Docker is unusable: {reason}")
+    if _build is None:
+        _build = ImageBuild()
     try:
-        build = subprocess.run(
-            [str(BUILD_SCRIPT), "--tag", IMAGE],
-            cwd=ROOT,
-            capture_output=True,
-            text=True,
-            timeout=BUILD_TIMEOUT_S,
-            check=False,
-        )
+        code, output = _build.wait(BUILD_TIMEOUT_S)
     except subprocess.TimeoutExpired:
         pytest.fail(f"{BUILD_SCRIPT} did not finish within {BUILD_TIMEOUT_S}s", pytrace=False)
-    if build.returncode != 0:
-        pytest.fail(
-            f"{BUILD_SCRIPT} failed (exit {build.returncode}):\n"
-            f"{build.stdout[-3000:]}\n{build.stderr[-5000:]}",
-            pytrace=False,
-        )
+    if code != 0:
+        pytest.fail(f"{BUILD_SCRIPT} failed (exit {code}):\n{output[-8000:]}", pytrace=False)
     inspect = subprocess.run(["docker", "image", "inspect", IMAGE], capture_output=True,
                              text=True, timeout=120, check=False)
     assert inspect.returncode == 0, inspect.stderr
