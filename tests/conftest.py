@@ -54,7 +54,9 @@ class ImageBuild:
 
     def __init__(self) -> None:
         self.output = tempfile.TemporaryFile(mode="w+")  # noqa: SIM115 (closed in stop())
-        self.proc = subprocess.Popen([str(BUILD_SCRIPT), "--tag", IMAGE], cwd=ROOT,
+        # niced: the tests running beside it come first; it takes what they leave
+        self.proc = subprocess.Popen(["nice", "-n", "10", str(BUILD_SCRIPT), "--tag", IMAGE],
+                                     cwd=ROOT,
                                      stdout=self.output, stderr=subprocess.STDOUT, text=True,
                                      start_new_session=True)
 

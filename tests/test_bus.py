@@ -230,7 +230,6 @@ def _echo_role(endpoint: str, run: str) -> None:
     """Child: announce itself, answer every ``done`` with a ``clock`` of the same step."""
     keys = Keys(run)
     bus = ZenohBus(endpoint)
-    bus.declare_alive(keys.alive("robot/1"))
 
     def echo(_key: str, payload: bytes) -> None:
         msg = codec.decode(payload, "done")
@@ -238,7 +237,10 @@ def _echo_role(endpoint: str, run: str) -> None:
                              planned=False, faults=[], final=False, links=None)
         bus.publish(keys.clock(), clock)
 
+    # subscribe before announcing, as the roles do: the parent publishes on seeing the token,
+    # and a subscription declared after it could miss that first message
     bus.subscribe(keys.done("sim"), echo)
+    bus.declare_alive(keys.alive("robot/1"))
     time.sleep(60)  # until the parent kills it
 
 

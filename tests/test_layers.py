@@ -197,9 +197,17 @@ def test_the_layer_rules_are_seen_by_this_test(graph):
 
 
 def test_every_package_is_listed_for_the_wheel():
-    """setuptools cannot discover mapped subpackages: pyproject.toml lists them."""
-    listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())
-                 ["tool"]["setuptools"]["packages"])
-    on_disk = {module_name(p) for p in source_files() if p.name == "__init__.py"}
-    assert listed == on_disk, (f"missing from pyproject.toml: {sorted(on_disk - listed)}; "
-                               f"listed but absent: {sorted(listed - on_disk)}")
+    """setuptools cannot discover mapped subpackages: pyproject.toml lists them, and the
+    data-only folders whose files are package data (setuptools warns at every install about
+    an importable folder it was not told of)."""
+    setuptools = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    listed = set(setuptools["packages"])
+    code = {module_name(p) for p in source_files() if p.name == "__init__.py"}
+    data_only = listed - code
+    assert code <= listed, f"missing from pyproject.toml: {sorted(code - listed)}"
+    unexplained = data_only - set(setuptools["package-data"])
+    assert not unexplained, f"listed but neither code nor package data: {sorted(unexplained)}"
+    for name in data_only:
+        parent, leaf = name.rsplit(".", 1)
+        folder = ROOT / setuptools["package-dir"][parent] / leaf
+        assert folder.is_dir() and not list(folder.glob("*.py")), f"{name}: {folder}"
