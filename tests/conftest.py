@@ -92,6 +92,7 @@ def pytest_collection_finish(session: pytest.Session) -> None:
 
 
 def pytest_sessionfinish(session: pytest.Session) -> None:
+    """Stop a build no test waited for."""
     if _build is not None:
         _build.stop()
 
