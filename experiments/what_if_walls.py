@@ -89,6 +89,12 @@ def run(env: str, method: str, seeds: list[int], steps: int, wall_range: float, 
     return [rec.result() for rec in runner.records]
 
 
+def rates_and_stalls(results: list[dict]) -> tuple[list[float], int]:
+    """R(T) of each episode in %, and how many stalled."""
+    return ([100 * r["final_exploration_rate"] for r in results],
+            sum(bool(r["stalled"]) for r in results))
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--env", default="C")
@@ -117,18 +123,17 @@ def main(argv: list[str] | None = None) -> int:
                       args.sets)
     except ValueError as err:  # a bad map name or config value (MapError, ConfigError)
         ap.error(str(err))
-    rates = [100 * r["final_exploration_rate"] for r in results]
+    rates, stalled = rates_and_stalls(results)
     q1, med, q3 = quartiles(rates)
     row = {"env": args.env, "method": args.method, "range": args.wall_range, "set": args.sets,
            "n": len(rates), "mean": float(np.mean(rates)), "median": med, "q1": q1, "q3": q3,
-           "stalled": sum(bool(r["stalled"]) for r in results)}
+           "stalled": stalled}
     if args.against:
-        plain = run(args.env, args.method, seeds, args.steps, 0.0, args.rays, args.sets)
-        base = [100 * r["final_exploration_rate"] for r in plain]
-        test = wilcoxon_signed_rank(rates, base)
-        row.update(plain_mean=float(np.mean(base)), plain_stalled=sum(
-            bool(r["stalled"]) for r in plain), paired_median=float(np.median(
-                np.subtract(rates, base))), wilcoxon_p=test.p)
+        base, base_stalled = rates_and_stalls(
+            run(args.env, args.method, seeds, args.steps, 0.0, args.rays, args.sets))
+        row.update(plain_mean=float(np.mean(base)), plain_stalled=base_stalled,
+                   paired_median=float(np.median(np.subtract(rates, base))),
+                   wilcoxon_p=wilcoxon_signed_rank(rates, base).p)
     print(f"env {args.env} method {args.method} range {args.wall_range} {' '.join(args.sets)}: "
           f"n {row['n']} mean {row['mean']:.1f} median {med:.1f} IQR {q1:.1f}-{q3:.1f} "
           f"stalled {row['stalled']}", end="")
