@@ -7,10 +7,13 @@ STAMP := $(VENV)/.installed
 
 .PHONY: run test lint bench images maps clean
 
+# setuptools prints a 10-line "Editable installation" notice at every editable install (be
+# careful with a folder named like the package in the working directory); no folder here is
+# named `swarmrt`, so the notice, and only it, is filtered out of the first screen.
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	PYTHONWARNINGS='ignore:Editable installation' $(BIN)/python -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
 # The main job on its embedded default: Method B on Environment B as a local swarm of
