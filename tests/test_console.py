@@ -482,10 +482,9 @@ def test_a_command_nobody_answers_fails_and_says_so(live):
     assert code == 1 and "sent no status within 2 s" in err and "no-such-run" in err
 
 
+@pytest.mark.parametrize("live", ["secure"], indirect=True)  # a plain run takes any session
 def test_a_secure_run_answers_only_the_operators_certificate(live):
     _, got = live
-    if not got["secure"]:
-        pytest.skip("a plain run takes any session")
     code, out, err = got["no_certificate"]
     assert code == 2 and out == ""
     assert re.fullmatch(r"swarmrt status: error: tls/\S+: a TLS endpoint needs this process's "
