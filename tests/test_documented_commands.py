@@ -140,6 +140,8 @@ RUN_BY: dict[str, str] = {
     "swarmrt experiment experiments/stopped_back.toml --workers 2": "tests/test_experiment.py::test_the_stopped_back_experiment_changes_the_episode",
     ".venv/bin/python experiments/what_if_walls.py --env C --range 1.0 --set swarm.k_e_after_stop=1.0 --against":
         "tests/test_what_if_walls.py::test_range_zero_is_the_plain_run_and_the_row_is_printed",
+    "swarmrt experiment experiments/caves.toml --workers 2":
+        "tests/test_experiment.py::test_the_caves_experiment_is_papers_comparison_on_environment_cs_family",
     "swarmrt experiment experiments/open_directions.toml --workers 2":
         "tests/test_experiment.py::test_the_open_directions_experiment_changes_b_and_not_a",
     "swarmrt calibrate --episodes 256": f"{_HERE}::test_calibrate_on_a_tiny_budget_from_the_cli",

@@ -557,6 +557,28 @@ def test_the_stopped_back_experiment_changes_the_episode(tmp_path: Path) -> None
     assert finals(tmp_path / "plain") != finals(out)
 
 
+def test_the_caves_experiment_is_papers_comparison_on_environment_cs_family(tmp_path: Path
+                                                                             ) -> None:
+    """experiments/caves.toml (docs/experiments.md, "Environment C among its family of caves")
+    at a test's scale: paper.toml's design (methods, seeds, length) on Environment C and ten
+    other generated caves; Environment C's runs are paper.toml's, each cave is its own map."""
+    caves = load_experiment(ROOT / "experiments" / "caves.toml")
+    paper = load_experiment(PAPER)
+    assert (caves.seed, caves.steps, caves.episodes) == (paper.seed, paper.steps, paper.episodes)
+    assert set(caves.methods) == {"A", "B", "random"} <= set(paper.methods)
+    assert caves.envs == ("C", *(f"cave:{seed}" for seed in range(100, 110)))
+    out = tmp_path / "caves"
+    assert cli.main(["experiment", str(ROOT / "experiments" / "caves.toml"), "--out", str(out),
+                     "--workers", "1", "--episodes", "1", "--steps", "120"]) == 0
+    rows = list(csv.DictReader(io.StringIO((out / "runs.csv").read_text())))
+    assert {(r["env"], r["method"]) for r in rows} == set(itertools.product(caves.envs,
+                                                                             caves.methods))
+    assert len({r["explorable_cells"] for r in rows if r["env"] != "C"}) > 1  # ten maps
+    for method in caves.methods:  # the same config, so the same run, step for step
+        assert caves.run_config("C", method, caves.seed) == paper.run_config("C", method,
+                                                                             paper.seed)
+
+
 def test_the_open_directions_experiment_changes_b_and_not_a(tmp_path: Path) -> None:
     """experiments/open_directions.toml (docs/experiments.md, "What we tried") at a test's
     scale: its runs carry direction_needs_score = false, which changes Method B's episodes
