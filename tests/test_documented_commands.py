@@ -402,6 +402,9 @@ def _run_cli(tmp_path: Path, *argv: str, steps: int = 60) -> subprocess.Complete
                           env=_headless_env(tmp_path))
 
 
+# the viewer's --save writes an .rrd without rerun's footer; read_rrd streams it, which is
+# what rerun's warning about such a file asks for
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")
 def test_rerun_connect_from_the_cli_streams_every_frame_to_the_viewer(tmp_path: Path) -> None:
     """A viewer that is already running (the venv's ``rerun``, on 127.0.0.1, saving what it
     gets, as deploy/README.md checked by hand) receives every step of ``--rerun connect``."""
