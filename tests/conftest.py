@@ -52,11 +52,11 @@ def skip_or_fail(reason: str) -> None:
 class ImageBuild:
     """deploy/build-images.sh running in the background, its output in an unnamed file."""
 
-    def __init__(self) -> None:
+    def __init__(self, command: list[str] | None = None) -> None:
         self.output = tempfile.TemporaryFile(mode="w+")  # noqa: SIM115 (closed in stop())
         # niced: the tests running beside it come first; it takes what they leave
-        self.proc = subprocess.Popen(["nice", "-n", "10", str(BUILD_SCRIPT), "--tag", IMAGE],
-                                     cwd=ROOT,
+        command = command or ["nice", "-n", "10", str(BUILD_SCRIPT), "--tag", IMAGE]
+        self.proc = subprocess.Popen(command, cwd=ROOT,
                                      stdout=self.output, stderr=subprocess.STDOUT, text=True,
                                      start_new_session=True)
 
@@ -77,6 +77,24 @@ class ImageBuild:
                 os.killpg(self.proc.pid, signal.SIGKILL)
         self.output.close()
 
+    def stop_on_sigterm(self) -> None:
+        """Stop the build when this process gets SIGTERM, then die of it as before.
+
+        The build runs in a session of its own (so that stop() can end its whole process
+        group), so a SIGTERM to pytest, which skips pytest_sessionfinish, would leave it
+        running for minutes. Main thread only (where pytest's hooks run)."""
+        previous = signal.getsignal(signal.SIGTERM)
+
+        def stop_then_die(signum: int, frame: object) -> None:
+            self.stop()
+            if callable(previous):
+                previous(signum, frame)
+                return
+            signal.signal(signum, previous if previous is not None else signal.SIG_DFL)
+            os.kill(os.getpid(), signum)
+
+        signal.signal(signal.SIGTERM, stop_then_die)
+
 
 _build: ImageBuild | None = None
 
@@ -89,6 +107,7 @@ def pytest_collection_finish(session: pytest.Session) -> None:
     needs_image = any("image" in getattr(item, "fixturenames", ()) for item in session.items)
     if needs_image and _build is None and docker_unusable_reason() is None:
         _build = ImageBuild()
+        _build.stop_on_sigterm()
 
 
 def pytest_sessionfinish(session: pytest.Session) -> None:
