@@ -11,6 +11,7 @@ import os
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -412,6 +413,13 @@ def test_connect_survives_viewer_exit() -> None:
     assert time.monotonic() - start < 6.0
     assert stats["frames_logged"] >= 10
     assert stats["errors"] >= 1
+    # close() left rerun's disconnect, which waits for the gone viewer, to a daemon thread;
+    # it ends by itself (rerun then logs its own ERROR about the viewer, inside this test's
+    # captured output rather than in the middle of a later test's)
+    for thread in threading.enumerate():
+        if thread.name == "telemetry-disconnect":
+            thread.join(timeout=120)
+            assert not thread.is_alive()
 
 
 def test_off_mode_counts_without_rerun(tmp_path: Path) -> None:
