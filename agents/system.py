@@ -424,9 +424,11 @@ class SystemAgent:
             s = self.swarms.get(sid)
             if s is None or t - s.changed < p.cooldown:
                 continue
-            reason = None if chosen else self._merge_reason(t, s, stats.get(sid))
-            if reason is None and not chosen:
-                continue
+            reason = None  # the policy's choice needs none
+            if not chosen:
+                reason = self._merge_reason(t, s, stats.get(sid))
+                if reason is None:
+                    continue
             met = self._nearest_leader(t, contacts, s.leader, exclude=sid)
             if met is None:
                 continue
