@@ -50,7 +50,8 @@ def skip_or_fail(reason: str) -> None:
 
 
 class ImageBuild:
-    """deploy/build-images.sh running in the background, its output in an unnamed file."""
+    """deploy/build-images.sh (or ``command``) running in the background, its output in an
+    unnamed file."""
 
     def __init__(self, command: list[str] | None = None) -> None:
         self.output = tempfile.TemporaryFile(mode="w+")  # noqa: SIM115 (closed in stop())
@@ -82,15 +83,18 @@ class ImageBuild:
 
         The build runs in a session of its own (so that stop() can end its whole process
         group), so a SIGTERM to pytest, which skips pytest_sessionfinish, would leave it
-        running for minutes. Main thread only (where pytest's hooks run)."""
+        running for minutes. Main thread only (where pytest's hooks run); nothing changes
+        when SIGTERM is ignored."""
         previous = signal.getsignal(signal.SIGTERM)
+        if previous == signal.SIG_IGN:
+            return
 
         def stop_then_die(signum: int, frame: object) -> None:
             self.stop()
             if callable(previous):
                 previous(signum, frame)
                 return
-            signal.signal(signum, previous if previous is not None else signal.SIG_DFL)
+            signal.signal(signum, signal.SIG_DFL)
             os.kill(os.getpid(), signum)
 
         signal.signal(signal.SIGTERM, stop_then_die)

@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 TESTS = Path(__file__).resolve().parent
@@ -31,6 +32,17 @@ def _group_alive(pgid: int) -> bool:
     return True
 
 
+def _group_gone(pgid: int, within: float = 60.0) -> bool:
+    """Whether the group is gone within ``within`` s (a killed grandchild lingers as a zombie
+    until init reaps it); the stand-in build would live for 600 s."""
+    deadline = time.monotonic() + within
+    while _group_alive(pgid):
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.05)
+    return True
+
+
 def test_sigterm_to_the_session_stops_the_build_and_still_ends_the_session() -> None:
     parent = subprocess.Popen([sys.executable, "-c", CHILD], stdout=subprocess.PIPE, text=True)
     try:
@@ -38,7 +50,7 @@ def test_sigterm_to_the_session_stops_the_build_and_still_ends_the_session() -> 
         assert _group_alive(build_pid)
         parent.send_signal(signal.SIGTERM)
         assert parent.wait(timeout=120) == -signal.SIGTERM  # it dies of the signal, as before
-        assert not _group_alive(build_pid)  # and the build's whole group went first
+        assert _group_gone(build_pid)  # and the build's whole group with it
     finally:
         if parent.poll() is None:
             parent.kill()
