@@ -103,15 +103,22 @@ class ImageBuild:
 _build: ImageBuild | None = None
 
 
+def _start_build() -> ImageBuild:
+    """The session's build, started once, stopped on SIGTERM too."""
+    global _build
+    if _build is None:
+        _build = ImageBuild()
+        _build.stop_on_sigterm()
+    return _build
+
+
 def pytest_collection_finish(session: pytest.Session) -> None:
     """Start the image build when a collected test needs the ``image`` fixture."""
-    global _build
     if session.config.option.collectonly:
         return
     needs_image = any("image" in getattr(item, "fixturenames", ()) for item in session.items)
     if needs_image and _build is None and docker_unusable_reason() is None:
-        _build = ImageBuild()
-        _build.stop_on_sigterm()
+        _start_build()
 
 
 def pytest_sessionfinish(session: pytest.Session) -> None:
@@ -123,14 +130,11 @@ def pytest_sessionfinish(session: pytest.Session) -> None:
 @pytest.fixture(scope="session")
 def image() -> dict:
     """The images, built once per session; returns `docker image inspect` of IMAGE."""
-    global _build
     reason = docker_unusable_reason()
     if reason is not None:
         skip_or_fail(f"Docker is unusable: {reason}")
-    if _build is None:
-        _build = ImageBuild()
     try:
-        code, output = _build.wait(BUILD_TIMEOUT_S)
+        code, output = _start_build().wait(BUILD_TIMEOUT_S)
     except subprocess.TimeoutExpired:
         pytest.fail(f"{BUILD_SCRIPT} did not finish within {BUILD_TIMEOUT_S}s", pytrace=False)
     if code != 0:
