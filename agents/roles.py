@@ -185,6 +185,8 @@ class SwarmAgentRole:
         self.n = cfg.run.robots
         self.lim = swarm_limits(cfg)
         self.memory = SwarmMemory.new(1, self.n, cfg.swarm.memory)
+        self.leader = -1
+        """The leader the memory is in the frame of (a new one: the memory starts again)."""
         self.vfh = vfh_defaults(cfg.swarm)
         self.policy = policy_for(cfg) if cfg.run.method == "C" else None
 
@@ -197,6 +199,9 @@ class SwarmAgentRole:
         """
         members = list(entry["members"])
         leader = int(entry["leader"])
+        if leader != self.leader:
+            self.memory.reset(0)  # its points are in the old leader's frame
+            self.leader = leader
         rows = _ReportRows.of(members, reports)
         if self.policy is not None and swarm_decision(t, self.cfg.system.decision_period):
             self.vfh = self._decide(t, rows.rid, thresholds)

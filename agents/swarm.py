@@ -95,6 +95,11 @@ class SwarmLimits(NamedTuple):
     answer_patience: int
 
 
+YAW_LOG = 64
+"""Leader reports whose turning the memory keeps on record (a plan's direction may be this
+many steps late)."""
+
+
 class SwarmMemory(NamedTuple):
     """State of S swarm-agent slots over a run of N robots (updated in place)."""
 
@@ -132,6 +137,13 @@ class SwarmMemory(NamedTuple):
     """(S,) that leg's heading (leader frame)."""
     stops_in_row: np.ndarray
     """(S,) how many of the last legs in a row were blocked before half their length."""
+    yaw: np.ndarray
+    """(S,) the leader's turning the memory has been carried through (rad, summed)."""
+    yaw_log: np.ndarray
+    """(S, YAW_LOG) ``yaw`` after each of the last leader reports taken in, by stamp modulo
+    YAW_LOG: what turns a direction given in the frame of an older report into today's."""
+    yaw_log_stamp: np.ndarray
+    """(S, YAW_LOG) the stamp of each ``yaw_log`` entry (-1: none)."""
 
     @staticmethod
     def new(slots: int, n_robots: int, memory: int) -> SwarmMemory:
@@ -146,13 +158,16 @@ class SwarmMemory(NamedTuple):
                            m.copy(), m.copy(), np.full((slots, 2), np.nan), np.zeros(slots),
                            np.zeros(slots, bool), np.full(slots, -1, np.int64),
                            np.zeros(slots, bool), np.full(slots, -1, np.int64),
-                           np.zeros(slots), np.zeros(slots, np.int64))
+                           np.zeros(slots), np.zeros(slots, np.int64), np.zeros(slots),
+                           np.zeros((slots, YAW_LOG)), np.full((slots, YAW_LOG), -1, np.int64))
 
     def reset(self, slot: int) -> None:
         """Forget everything of one slot (the agent is bound to a new swarm)."""
         for arr in (self.hx, self.hy, self.hw, self.prev_q, self.prev_phi, self.ema_c,
-                    self.ema_m, self.ema_e, self.ema_w, self.course):
+                    self.ema_m, self.ema_e, self.ema_w, self.course, self.yaw, self.yaw_log,
+                    self.sent_heading):
             arr[slot] = 0.0
+        self.yaw_log_stamp[slot] = -1
         self.hit_next[slot] = 0
         self.leader_stamp[slot] = -1
         self.answered[slot] = -1
@@ -306,6 +321,7 @@ def _move_memory(mem, s, odom_kind, odom_value, lim):
     if odom_kind == ROTATE:
         c, sn = np.cos(-odom_value), np.sin(-odom_value)
         mem.course[s] = wrap(mem.course[s] - odom_value)
+        mem.yaw[s] += odom_value
     elif odom_kind == DRIVE:
         dx = odom_value
     for k in range(mem.hx.shape[1]):
@@ -436,6 +452,8 @@ def swarm_step(seeds, swarm_ids, leaders, slots, ptr, idx, toward_stamp, toward_
             if lkind == DRIVE:
                 mem.leg_driven[m] += abs(lvalue)
             mem.leader_stamp[m] = stamp[lead]
+            mem.yaw_log[m, stamp[lead] % YAW_LOG] = mem.yaw[m]
+            mem.yaw_log_stamp[m, stamp[lead] % YAW_LOG] = stamp[lead]
             if stamp[lead] > mem.sent_answers[m] and (not ready[lead] or odom_kind[lead] != IDLE):
                 mem.sent_answers[m] = -1  # the leader took the outstanding leg
         for k in range(lo, hi):
@@ -512,13 +530,40 @@ def _decide(mem, m, s, seeds, swarm_ids, stamp, lo, hi, idx, rep_leader, leader,
 def _take_course(mem, m, stamp, angle, lim):
     """Take over the plan's direction for this swarm (after a branch): centre the next
     decision's P_e on it, and, for a swarm with no path of its own yet, put the way it came
-    behind it."""
+    behind it.
+
+    The plan gives the direction in the leader's frame of its report ``stamp``; when the
+    memory has since taken in later reports (a delayed plan), the leader's turning since is
+    taken off (:func:`_turned_since`). A direction older than the turning on record is not
+    taken: nobody knows any more where it points.
+    """
     mem.toward_stamp[m] = stamp
+    turned = _turned_since(mem, m, stamp)
+    if np.isnan(turned):
+        return
+    angle = angle - turned
     mem.course[m] = wrap(angle)
     mem.course_due[m] = True
     if np.isnan(mem.trail[m, 0]):
         mem.trail[m, 0] = -lim.trail_length * np.cos(angle)
         mem.trail[m, 1] = -lim.trail_length * np.sin(angle)
+
+
+@njit(cache=True)
+def _turned_since(mem, m, stamp):
+    """How far the leader has turned since its report ``stamp``, as far as the memory has
+    carried it (0 when the memory is at that report or has taken none in since it was
+    bound); NaN when that report is older than every one on record."""
+    if mem.leader_stamp[m] <= stamp:
+        return 0.0
+    best = -1
+    for k in range(YAW_LOG):
+        logged = mem.yaw_log_stamp[m, k]
+        if logged <= stamp and logged > best:
+            best = logged
+    if best < 0 or best <= mem.leader_stamp[m] - YAW_LOG:
+        return np.nan
+    return mem.yaw[m] - mem.yaw_log[m, best % YAW_LOG]
 
 
 @njit(cache=True)

@@ -527,3 +527,63 @@ def test_the_plans_direction_centres_the_next_decision_and_puts_the_way_back_beh
             heads.append(out["heading"][0])
             assert out["back"][0] == pytest.approx(wrap_angle(np.array(angle + math.pi)))
         assert np.abs(wrap_angle(np.array(heads) - angle)).max() <= math.radians(40)
+
+
+def test_a_late_plan_direction_is_turned_into_the_leaders_frame_of_today():
+    """The plan names its direction in the leader's frame of an older report; the turns the
+    leader made since are taken off, and a direction older than the turning on record is not
+    taken at all."""
+    sw = OneSwarm(n=2)
+    sw.q[1] = (0.3, 0.0)
+    for stamp in range(11):
+        sw.step(stamp)
+    sw.kind[0], sw.value[0] = ROTATE, math.pi / 4
+    for stamp in (11, 12):  # the leader turns left by 45 degrees twice after report 10
+        sw.step(stamp)
+    sw.kind[0], sw.value[0] = IDLE, 0.0
+    sw.toward = (10, 0.5)  # 0.5 rad in the frame of report 10 ...
+    sw.step(13)
+    assert sw.mem.course[0] == pytest.approx(0.5 - math.pi / 2)  # ... is 0.5 - 90 deg today
+    assert sw.mem.course_due[0]
+    for stamp in range(14, 100):
+        sw.step(stamp)
+    sw.mem.course_due[0] = False
+    sw.toward = (20, 0.5)  # 79 reports ago: more than the memory keeps on record
+    sw.step(100)
+    assert not sw.mem.course_due[0]
+
+
+@pytest.mark.parametrize("runner", ["fast", "inproc"])
+def test_a_new_leader_gets_a_memory_of_its_own(runner):
+    """Hits and the way back are points in the leader's frame: when the system names a new
+    leader for the swarm (its old one was lost), the swarm agent starts again, in both the
+    batched runner and the per-swarm role."""
+    from swarmrt.agents.roles import SwarmAgentRole
+    from swarmrt.runtime.episode.fast import FastRunner
+    from swarmrt.sim.maps import builtin_map
+
+    cfg = load()
+    if runner == "inproc":
+        agent = SwarmAgentRole(0, cfg)
+        entry = {"swarm": 0, "leader": 0, "members": [0, 1], "agent": 0, "toward": None}
+        report = {"swarm": 0, "leader": 0, "role": 2, "ready": False, "pos": [0.0, 0.0],
+                  "rel_heading": 0.0, "collided": False, "odom_kind": DRIVE,
+                  "odom_value": 0.05, "contact": None}
+        for t in range(24):
+            agent.step(t, entry, {0: dict(report, step=t, robot=0, ir=0.1),
+                                  1: dict(report, step=t, robot=1, role=1, pos=[0.0, 0.5],
+                                          odom_value=0.0, ir=None)})
+        memory = agent.memory
+        assert (memory.hw[0] > 0).any() and np.isfinite(memory.trail[0, 0])
+        agent.step(24, dict(entry, leader=1, members=[1]), {})
+    else:
+        fast = FastRunner(cfg, builtin_map("A"), [3], record=False)
+        for _ in range(60):
+            fast.step()
+        memory, slot = fast.memory, fast.slot_of[0][0]
+        assert (memory.hw[slot] > 0).any() and np.isfinite(memory.trail[slot, 0])
+        fast.plans[0][0]["leader"] = 1
+        fast._on_new_plans()
+    slot = 0 if runner == "inproc" else slot
+    assert not (memory.hw[slot] > 0).any()
+    assert np.isnan(memory.trail[slot, 0]) and memory.leader_stamp[slot] == -1

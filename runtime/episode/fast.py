@@ -171,6 +171,8 @@ class FastRunner:
             self.coverage = OdometryCoverage(w * n)
             self.area_before = np.zeros(w)
         self.slot_of: list[dict[int, int]] = [{} for _ in range(w)]
+        self.slot_leader: dict[int, int] = {}
+        """The leader each bound swarm-agent slot's memory is in the frame of."""
         self.reports = Reports.new(w * n)
         self._spare = Reports.new(w * n)
         self.outputs = SwarmOutputs.empty(cfg.swarm.mobility_sectors)
@@ -240,6 +242,9 @@ class FastRunner:
                     self.vfh[free] = vfh_defaults(self.cfg.swarm)
                     if agent_rows:
                         self.agent_store.clear(slice(free * self.n, (free + 1) * self.n))
+                elif self.slot_leader.get(bound[sid]) != e["leader"]:
+                    self.memory.reset(bound[sid])  # its points are in the old leader's frame
+                self.slot_leader[bound[sid]] = e["leader"]
                 slots.append(bound[sid])
                 sids.append(sid)
                 leaders.append(e["leader"])
