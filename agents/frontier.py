@@ -17,11 +17,13 @@ What we give it, and why it is an upper reference rather than a peer of Methods 
   search from each robot (:func:`grid_distances`), V in metres.
 
 P(d) = max(0, 1 - d / ``utility_range``), the linear fall-off Burgard et al. use for a range
-sensor, with the range our robots cover over a replanning period (10 steps of 5 cm plus their
-15 cm IR reach, about 0.75 m). beta = 0.5 per metre: a target of full utility is worth 2 m more
-path than a covered one. Targets are re-assigned every ``replan_every`` steps (Burgard et al.
-re-assign whenever a robot reaches its target; with 20 robots that is every few steps, and a
-robot that arrives early turns in place, sweeping its IR beam, until the next assignment).
+sensor, with about the range our robots cover over a replanning period: ``utility_range`` is
+0.75 m, a little more than the 0.69 m of 10 steps of at most 5 cm (0.5 m) plus the robot's
+4 cm radius and its 15 cm IR reach from the front. beta = 0.5 per metre: a target of full
+utility is worth 2 m more path than a covered one. Targets are re-assigned every
+``replan_every`` steps (Burgard et al. re-assign whenever a robot reaches its target; with 20
+robots that is every few steps, and a robot that arrives early turns in place, sweeping its IR
+beam, until the next assignment).
 
 A robot follows its path by a carrot ``lookahead`` cells ahead: it turns towards it, then
 drives (the robot drives or turns in a step, never both); a blocked drive (another robot) makes

@@ -46,13 +46,13 @@ import numpy as np
 
 from swarmrt.sim.jit import njit
 from swarmrt.sim.kernels import DRIVE, IDLE, NO_TARGET, ROTATE, wrap
-from swarmrt.sim.rng import uniform_at
+from swarmrt.sim.rng import Stream, uniform_at
 
 ALONE, FOLLOWER, LEADER = 0, 1, 2
 """Robot roles, as in the system plan and in reports."""
 
-_WALK = np.uint64(4)
-_PDC = np.uint64(5)
+_WALK = np.uint64(Stream.RANDOM_WALK)
+_PDC = np.uint64(Stream.PDC)
 
 
 class RobotLimits(NamedTuple):

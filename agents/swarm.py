@@ -50,9 +50,9 @@ from swarmrt.agents.mobility import (
 )
 from swarmrt.sim.jit import njit
 from swarmrt.sim.kernels import DRIVE, IDLE, ROTATE, wrap
-from swarmrt.sim.rng import uniform_at
+from swarmrt.sim.rng import Stream, uniform_at
 
-_VFH = np.uint64(6)
+_VFH = np.uint64(Stream.VFH)
 
 _TAUT = 0.99
 """The swarm has travelled (and the way it came is known) once its trail has been this

@@ -59,6 +59,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from swarmrt.agents.params import SystemParams
+from swarmrt.agents.swarm import sector_centres
+from swarmrt.sim.kernels import wrap_angle
 
 DIRECTIVES = ("maintain", "branch", "integrate")
 """Eq. 7's system action a_u, in the order of the discrete policy's outputs."""
@@ -170,16 +172,11 @@ class Contacts:
         return int(self.pose_stamp[rid]), self.q[rid], float(self.phi[rid])
 
 
-def sector_angles(n: int) -> np.ndarray:
-    """Centres of the n mobility sectors (sector 0 straight ahead of the leader)."""
-    return np.arange(n) * (2.0 * np.pi / n)
-
-
 def _behind(n: int, back: float, cone: float) -> np.ndarray:
     """Sectors whose centres lie within ``cone`` of the bearing ``back`` (none if NaN)."""
     if not np.isfinite(back):
         return np.zeros(n, bool)
-    off = np.abs((sector_angles(n) - back + np.pi) % (2.0 * np.pi) - np.pi)
+    off = np.abs(wrap_angle(sector_centres(n) - back))
     return off <= cone
 
 
@@ -278,7 +275,8 @@ class SystemAgent:
              directive: str | None = None) -> list[Event]:
         """Decide at step t; returns this step's events (also appended to ``events``).
 
-        ``live_agents``: the pool agents alive now (default: the whole pool);
+        ``live_agents``: the pool agents alive now (default: agents 0 .. ``swarm_agents`` - 1,
+        i.e. the pool without its standby, index ``swarm_agents``);
         ``thresholds``: (th_b, th_i) for this decision (default: the config's);
         ``directive``: eq. 7's action chosen by a policy (one of :data:`DIRECTIVES`), which
         replaces the rule's when and keeps its how (module docstring); None: the rule.
@@ -501,7 +499,7 @@ class SystemAgent:
             nid = self.next_id
             self.next_id += 1
             self.swarms[nid] = Swarm(nid, leader, sorted(group), agent, t,
-                                     toward=self._course_of_branch(leader, sid, s.leader,
+                                     toward=self._course_of_branch(leader, s.leader,
                                                                    contacts, t))
             new.append(Event(t, "branch", nid, f"{why}swarm {sid} "
                              f"({len(s.members) + len(group)} robots) split {len(group)} "
@@ -561,7 +559,7 @@ class SystemAgent:
         return SystemAgent._best_member(group, st)
 
     @staticmethod
-    def _course_of_branch(leader: int, sid: int, old_leader: int, contacts: Contacts,
+    def _course_of_branch(leader: int, old_leader: int, contacts: Contacts,
                           t: int) -> tuple[int, float] | None:
         """The new swarm's direction: away from the old leader, in the new leader's frame
         (its position q in the old leader's frame, turned by its relative heading phi)."""
@@ -569,7 +567,7 @@ class SystemAgent:
         if pose is None:
             return None
         stamp, q, phi = pose
-        return stamp, _wrap(float(np.arctan2(q[1], q[0]) + phi))
+        return stamp, wrap_angle(float(np.arctan2(q[1], q[0]) + phi))
 
     def _course_of_kept(self, s: Swarm, st: SwarmStats, keep: list[int], contacts: Contacts,
                         t: int) -> tuple[int, float] | None:
@@ -583,10 +581,6 @@ class SystemAgent:
         stamp = max(p[0] for p in poses)
         xy = np.mean([p[1] for p in poses if p[0] == stamp], axis=0)
         return stamp, float(np.arctan2(xy[1], xy[0]))
-
-
-def _wrap(angle: float) -> float:
-    return (angle + np.pi) % (2.0 * np.pi) - np.pi
 
 
 def _toward(value) -> tuple[int, float] | None:

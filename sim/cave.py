@@ -105,7 +105,7 @@ def _branch(
     if rng.random() < 0.5:
         radii = np.minimum(radii, np.linspace(radii.max(), MIN_RADIUS + 0.01, len(radii)))
     chamber = float(rng.uniform(0.35, 0.6))
-    room = _is_clear(free, frame, path[-1], chamber + ROCK_GAP)
+    room = _is_solid_rock(free, frame, path[-1], chamber + ROCK_GAP)
     _carve_tube(free, frame, path, radii)
     if room and rng.random() < 0.5:
         _carve_disc(free, frame, tuple(path[-1]), chamber)
@@ -120,15 +120,16 @@ def _clear_run(free: np.ndarray, frame: _Frame, path: np.ndarray, reach: float) 
     clear within its first 1 m + ``reach`` (it would run alongside an existing tube).
     """
     lead = int((1.0 + reach) / frame.resolution)
-    left = next((i for i, p in enumerate(path[:lead]) if _is_clear(free, frame, p, reach)), None)
+    left = next((i for i, p in enumerate(path[:lead]) if _is_solid_rock(free, frame, p, reach)),
+                None)
     if left is None:
         return 0
     return next((i for i in range(left + 1, len(path))
-                 if not _is_clear(free, frame, path[i], reach)), len(path))
+                 if not _is_solid_rock(free, frame, path[i], reach)), len(path))
 
 
-def _is_clear(free: np.ndarray, frame: _Frame, point: np.ndarray, reach: float) -> bool:
-    """Whether no cell within ``reach`` of ``point`` is free yet."""
+def _is_solid_rock(free: np.ndarray, frame: _Frame, point: np.ndarray, reach: float) -> bool:
+    """Whether ``point`` is in solid rock: no cell within ``reach`` of it is free (carved) yet."""
     rs, cs, inside = _disc_window(frame, (float(point[0]), float(point[1])), reach)
     return not free[rs, cs][inside].any()
 

@@ -12,13 +12,13 @@ from typing import NamedTuple
 import numpy as np
 
 from swarmrt.sim.jit import njit
-from swarmrt.sim.rng import normal_at
+from swarmrt.sim.rng import Stream, normal_at
 
 DRIVE, ROTATE, IDLE = 0, 1, 2
 NO_TARGET = -1
-_IR_STREAM = np.uint64(1)
-_UWB_STREAM = np.uint64(2)
-_SLIP_STREAM = np.uint64(3)
+_IR_STREAM = np.uint64(Stream.IR_NOISE)
+_UWB_STREAM = np.uint64(Stream.UWB_NOISE)
+_SLIP_STREAM = np.uint64(Stream.ODOMETRY_SLIP)
 
 
 class Params(NamedTuple):
@@ -40,9 +40,13 @@ class Params(NamedTuple):
     uwb_line_of_sight: bool
 
 
-@njit(inline="always", cache=True)
-def wrap(a):
+def wrap_angle(a):
+    """Wrap angles to [-pi, pi): floats or numpy arrays, in Python (``world.wrap_angle``)."""
     return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+wrap = njit(inline="always", cache=True)(wrap_angle)
+""":func:`wrap_angle` compiled, for use inside the kernels."""
 
 
 @njit(inline="always", cache=True)

@@ -227,7 +227,9 @@ def _check_start(occupied: np.ndarray, resolution: float, start: tuple[float, fl
     if not (0.0 <= x < width and 0.0 <= y < height):
         raise MapError(
             f"start {start} is outside the map (x in [0, {width:g}), y in [0, {height:g}) m)")
-    row, col = math.floor(y / resolution), math.floor(x / resolution)
+    # A y just below the height can still round to y / resolution = rows: that is the last row.
+    row = min(math.floor(y / resolution), rows - 1)
+    col = min(math.floor(x / resolution), cols - 1)
     if occupied[row, col]:
         raise MapError(f"start {start} is inside an obstacle (cell row {row}, col {col})")
     reach = math.ceil(START_CLEAR_RADIUS / resolution) + 1
@@ -432,7 +434,7 @@ def resolve_env(spec: str) -> GridMap:
         return builtin_map(text)
     if text.lower().startswith("cave:"):
         seed = text[5:].strip()
-        if not seed.isdigit():
+        if not (seed.isascii() and seed.isdigit()):  # "²".isdigit() but int("²") fails
             raise MapError(
                 f"bad environment {spec!r}: expected cave:SEED with SEED an integer >= 0")
         return generate_cave(int(seed))

@@ -30,7 +30,9 @@ Defaults, and where they come from (:class:`RadioChannel`):
 - P_tx = -25 dBm and S = -95 dBm: a TI CC2420 (IEEE 802.15.4) radio at its lowest output
   setting and its typical sensitivity (datasheet SWRS041) - the small robot's radio, saving
   power. The link budget of 70 dB reaches 10 m in the open at the median, which is also the
-  default hard range; one heavy wall costs 2.1 m of range at 5 m.
+  default hard range; one heavy wall cuts that median range to 5.9 m (10^(23.1 / 30)), and a
+  5 m link through one wall keeps a margin of 2.1 dB (9.0 dB without it), so it loses about
+  30 % of its copies.
 
 The maps are at the robots' scale (5 cm cells, 6-10 m environments), so these numbers put
 the radio's edge inside the map: radio shadow in a cave is real, and a swarm that goes deep

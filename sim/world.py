@@ -21,7 +21,7 @@ import numpy as np
 
 from swarmrt.sim import kernels, rng
 from swarmrt.sim.geometry import BlockedField, blocked_field
-from swarmrt.sim.kernels import DRIVE, IDLE, NO_TARGET, ROTATE
+from swarmrt.sim.kernels import DRIVE, IDLE, NO_TARGET, ROTATE, wrap_angle
 from swarmrt.sim.maps import GridMap
 from swarmrt.sim.rng import Stream
 
@@ -84,7 +84,10 @@ class Observation:
     odom_kind: np.ndarray
     """Odometry: the kind of the last executed command (DRIVE, ROTATE, IDLE)."""
     odom_value: np.ndarray
-    """Odometry: the commanded distance (m) or angle (rad) the wheels executed."""
+    """Odometry: the commanded distance (m) or angle (rad) clipped to the robot's limits (0 when
+    IDLE or not finite), not the motion executed: a blocked drive reports its full distance
+    though the robot did not move, and slip is not in it. Readers compensate with ``collided``
+    (a blocked drive moved 0)."""
     uwb_target: np.ndarray
     """Robot id the UWB ranged to (NO_TARGET for none)."""
     uwb_range: np.ndarray
@@ -95,11 +98,6 @@ class Observation:
     """Target's heading minus the robot's heading (rad)."""
     alive: np.ndarray
     """The robot is working (a failed robot stays where it is, as an obstacle)."""
-
-
-def wrap_angle(a: np.ndarray) -> np.ndarray:
-    """Wrap angles to [-pi, pi)."""
-    return (a + np.pi) % (2 * np.pi) - np.pi
 
 
 class World:
@@ -114,6 +112,9 @@ class World:
         seeds = np.atleast_1d(np.asarray(seeds, dtype=np.int64))
         if n_robots < 1:
             raise ValueError(f"n_robots must be >= 1, got {n_robots}")
+        if seeds.ndim != 1 or not len(seeds):
+            raise ValueError(f"seeds must be one seed or a flat, non-empty list of seeds (one "
+                             f"per world), got shape {seeds.shape}")
         if (seeds < 0).any():
             raise ValueError(f"seeds must be >= 0, got {seeds.tolist()}")
         self.grid = grid
@@ -173,21 +174,27 @@ class World:
         """Apply one command per robot, update coverage, and return the new observations.
 
         Args:
-            kind: (W, N) DRIVE / ROTATE / IDLE.
+            kind: (W, N) integer array of DRIVE / ROTATE / IDLE.
             value: (W, N) metres for DRIVE, radians for ROTATE; clipped to the robot's limits.
-            uwb_target: (W, N) robot id to range to in this observation, or NO_TARGET.
+            uwb_target: (W, N) integer array: robot id to range to in this observation, or
+                NO_TARGET.
 
         Raises:
-            ValueError: if a kind is none of DRIVE, ROTATE, IDLE.
+            ValueError: if a kind is none of DRIVE, ROTATE, IDLE, or kind or uwb_target is
+                not an integer array.
         """
         shape = self.alive.shape
         obs = self._empty_observation()
-        obs.odom_kind[:] = np.asarray(kind).reshape(shape)
+        kind, uwb_target = np.asarray(kind), np.asarray(uwb_target)
+        if kind.dtype.kind not in "iu" or uwb_target.dtype.kind not in "iu":
+            raise ValueError(f"kind and uwb_target must be integer arrays (a float kind would be "
+                             f"truncated), got {kind.dtype} and {uwb_target.dtype}")
+        obs.odom_kind[:] = kind.reshape(shape)
         if obs.odom_kind.min() < DRIVE or obs.odom_kind.max() > IDLE:
             w, i = np.argwhere((obs.odom_kind < DRIVE) | (obs.odom_kind > IDLE))[0]
             raise ValueError(f"kind of world {w} robot {i} is {obs.odom_kind[w, i]}: use DRIVE "
                              f"({DRIVE}), ROTATE ({ROTATE}) or IDLE ({IDLE})")
-        obs.uwb_target[:] = np.asarray(uwb_target).reshape(shape)
+        obs.uwb_target[:] = uwb_target.reshape(shape)
         value = np.asarray(value, dtype=np.float64).reshape(shape)
         kernels.step_worlds(self.seeds, self.step_count, self.pos, self.heading, self.alive,
                             obs.odom_kind, value, obs.uwb_target, self.collisions,
