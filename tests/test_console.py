@@ -127,7 +127,7 @@ def test_progress_on_a_terminal_is_one_line_redrawn_with_its_figures():
 
 def test_progress_into_a_log_goes_through_emit():
     lines: list[str] = []
-    progress = Progress(10, "sim", "step", stream=Sink(tty=True), every=0.0, emit=lines.append)
+    progress = Progress(10, "sim", "step", stream=Sink(tty=True), every=1e-9, emit=lines.append)
     progress.update_to(5, R="1.0%")
     progress.close()
     assert progress.bar is None  # a logger never gets a bar, a terminal or not
@@ -546,7 +546,7 @@ def test_a_step_that_waits_for_a_held_robot_shows_it_in_the_status(tmp_path):
 
 def test_plain_progress_lines_when_stderr_is_not_a_terminal(tmp_path):
     proc = console("run", "--mode", "fast", "--steps", "300", "--robots", "4", "--rerun", "off",
-                   "--out", str(tmp_path / "fast"), "--progress-every", "0")
+                   "--out", str(tmp_path / "fast"), "--progress-every", "1e-9")
     assert proc.returncode == 0, proc.stderr
     lines = proc.stderr.splitlines()
     assert "\r" not in proc.stderr and len(lines) >= 300

@@ -188,15 +188,22 @@ class Node:
         # small machine) accepts them over seconds: keep trying for as long as start-up may take
         patience = cfg.runtime.ready_timeout
         self.body_bus = ZenohBus(body, connect_timeout=patience) if body else None
-        self.radio_bus = ZenohBus(radio, connect_timeout=patience) \
-            if radio and radio != body else self.body_bus
-        self.bus = self.body_bus or self.radio_bus
-        self.buses = [self.bus]
-        if self.radio_bus is not None and self.radio_bus is not self.bus:
-            self.buses.append(self.radio_bus)
-        self.mail.clock_key = self.keys.clock()
-        self.on(self.keys.clock(), self.mail.handler("clock"))
-        self.watch_alive(self.bus, self.keys.alive("sim"), self._sim_alive)
+        self.radio_bus = self.body_bus
+        try:
+            if radio and radio != body:
+                self.radio_bus = ZenohBus(radio, connect_timeout=patience)
+            self.bus = self.body_bus or self.radio_bus
+            self.buses = [self.bus]
+            if self.radio_bus is not None and self.radio_bus is not self.bus:
+                self.buses.append(self.radio_bus)
+            self.mail.clock_key = self.keys.clock()
+            self.on(self.keys.clock(), self.mail.handler("clock"))
+            self.watch_alive(self.bus, self.keys.alive("sim"), self._sim_alive)
+        except BaseException:  # no node to close later: close the sessions it opened
+            for bus in (self.radio_bus, self.body_bus):  # closing twice does nothing
+                if bus is not None:
+                    bus.close()
+            raise
         self.mail.depth = horizon(self.model)
 
     def _sim_alive(self, key: str, alive: bool) -> None:

@@ -26,15 +26,16 @@ def roster_of(args: argparse.Namespace) -> tuple[int, int]:
 
 def cmd_keys(args: argparse.Namespace) -> int:
     """``swarmrt keys``: issue the certificates, or say why not."""
-    from swarmrt.runtime.ops.keys import issue
+    from swarmrt.runtime.ops.keys import issue, issued_hosts
 
     robots, pool = roster_of(args)
-    hosts = tuple(args.router_host) if args.router_host else DEFAULT_ROUTER_HOSTS
+    hosts = tuple(args.router_host) if args.router_host else None
     written = issue(args.out, robots, pool, router_hosts=hosts, days=args.days,
                     force=args.force, keep=args.keep)
     if not written:
         print(f"{args.out}: every certificate of {robots} robots and a pool of {pool} is there")
         return 0
+    hosts = issued_hosts(args.out) or ()
     router = f"; the router's for {', '.join(hosts)}" if "router" in written else ""
     print(f"{args.out}: {len(written)} certificates ({', '.join(written)}), valid "
           f"{args.days} days{router}.\n"
@@ -54,11 +55,16 @@ def add_commands(sub) -> None:
     p.add_argument("--config", type=Path, help="take robots and pool from this run config")
     p.add_argument("--router-host", action="append", metavar="HOST",
                    help="a name or address clients reach the router at (repeatable; default: "
-                        f"{', '.join(DEFAULT_ROUTER_HOSTS)})")
+                        f"{', '.join(DEFAULT_ROUTER_HOSTS)}; with --keep, the hosts the "
+                        "directory was issued for). With --keep, new hosts re-issue the "
+                        "router's certificate (same CA: the roles' stay valid)")
     p.add_argument("--days", type=int, default=DEFAULT_DAYS, help="validity in days")
     p.add_argument("--force", action="store_true", help="replace every key (a new CA)")
     p.add_argument("--keep", action="store_true",
-                   help="keep what is there, issue only what is missing (with its CA)")
+                   help="keep what is there, and with its CA issue what is missing and "
+                        "re-issue what no longer holds (not signed by that CA; the router's "
+                        "when --router-host changes); refused, saying what to do, when that "
+                        "needs ca/ca.key and it is gone: never a new CA under kept certificates")
     p.set_defaults(func=cmd_keys)
 
 

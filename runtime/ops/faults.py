@@ -79,10 +79,13 @@ def describe_rule(rule: dict[str, Any]) -> str:
         effect = (f"burst loss (good->bad {b['p_good_to_bad']}, bad->good {b['p_bad_to_good']}, "
                   f"loss {b['loss_in_good']} / {b['loss_in_bad']})")
     elif "delay" in rule:
-        effect = f"delay {rule['delay']}" + (f"+0..{rule['jitter']}" if rule.get("jitter")
-                                             else "") + " steps"
+        delay, jitter = rule.get("delay") or 0, rule.get("jitter") or 0
+        effect = f"delay {delay}+0..{jitter} steps" if delay and jitter else \
+            f"delay 0..{jitter} steps" if jitter else f"delay {delay} steps"
     elif "partition" in rule:
         effect = "partition"
+    elif "geometry" in rule:
+        effect = _describe_geometry(rule["geometry"])
     else:
         effect = f"loss {rule.get('loss')}"
     senders, receivers = rule.get("from", ["**"]), rule.get("to", ["**"])
@@ -97,6 +100,33 @@ def describe_rule(rule: dict[str, Any]) -> str:
     end = rule.get("to_step")
     steps = f"steps {rule.get('from_step', 0)}.." + ("(no end)" if end is None else f"{end - 1}")
     return f"{effect} on {keys} {links}, {steps}"
+
+
+def _describe_geometry(geo: Any) -> str:
+    """A geometry rule's radio in words (its table as the sim reports it; a part it leaves
+    out is not named)."""
+    if not isinstance(geo, dict):
+        return "geometry radio"
+    parts = []
+    if geo.get("max_range") is not None:
+        parts.append(f"range {geo['max_range']} m")
+    if geo.get("wall_loss_db") is not None:
+        parts.append(f"{geo['wall_loss_db']} dB per wall")
+    if geo.get("path_loss_exponent") is not None:
+        parts.append(f"path-loss exponent {geo['path_loss_exponent']}")
+    if geo.get("base") is not None:
+        base = geo["base"]
+        parts.append("base at the start" if base == "start" else
+                     f"base at {base[0]}, {base[1]}" if isinstance(base, list) and len(base) == 2
+                     else f"base {base}")
+    where = geo.get("swarm_agents")
+    if where is not None:
+        parts.append("swarm agents on their leaders" if where == "leader" else
+                     "swarm agents at the base" if where == "base" else f"swarm agents {where}")
+    if geo.get("retries"):
+        delay = geo.get("retry_delay") or 0
+        parts.append(f"{geo['retries']} retries" + (f" of +{delay} steps" if delay else ""))
+    return "geometry radio" + (f" ({', '.join(parts)})" if parts else "")
 
 
 def rule_state(rule: dict[str, Any], step: int) -> str:

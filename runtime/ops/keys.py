@@ -16,8 +16,11 @@ and nothing of anyone else's, so a container mounts its own directory and no oth
 Keys are ECDSA P-256 (rustls, Zenoh's TLS, takes it; generating one takes ~1 ms). Role
 certificates are for client authentication only, the router's for server authentication only,
 so neither can stand in for the other. A directory that already holds keys is refused unless
-``force`` (replace everything: a new CA) or ``keep`` (issue, with the existing CA, only the
-identities that are missing, e.g. after adding robots).
+``force`` (replace everything: a new CA) or ``keep``: the existing CA issues the identities that
+are missing (e.g. after adding robots) and re-issues those that no longer hold (not signed by
+it; the router's when ``router_hosts`` changes; without ``router_hosts`` the directory's stay).
+``keep`` never puts a new CA under certificates it keeps: when a signature is needed and
+``ca/ca.key`` is gone (or ``ca/ca.pem``), it refuses and says to restore it or use ``force``.
 """
 
 from __future__ import annotations
@@ -202,40 +205,47 @@ def _check_hosts(hosts: tuple[str, ...]) -> tuple[str, ...]:
     return tuple(dict.fromkeys(hosts))
 
 
-def issue(out: Path, robots: int, pool: int, router_hosts: tuple[str, ...] = DEFAULT_ROUTER_HOSTS,
+def issue(out: Path, robots: int, pool: int, router_hosts: tuple[str, ...] | None = None,
           days: int = DEFAULT_DAYS, force: bool = False, keep: bool = False) -> list[str]:
     """Write a CA and a certificate per role of a run of ``robots`` robots and a pool of
     ``pool`` swarm agents into ``out``; returns the directories written.
 
+    ``router_hosts``: the names and addresses the router's certificate is for; None: the
+    hosts ``out`` was issued for under ``keep``, else :data:`DEFAULT_ROUTER_HOSTS`.
+
     Refused (:class:`KeysExist`) when ``out`` holds keys already, unless ``force`` (a new CA,
-    everything replaced) or ``keep`` (the existing CA issues only what is missing).
+    everything replaced) or ``keep``: the existing CA issues what is missing, and re-issues
+    what no longer holds (a certificate its CA did not sign, the router's when its hosts
+    change); refused (ValueError) when that needs the CA's key and ``ca/ca.key`` is gone, or
+    when certificates are there without the CA that signed them (never a new CA under them).
     """
     if force and keep:
         raise ValueError("--force replaces every key, --keep keeps them: pass one")
     if days < 1:
         raise ValueError(f"--days {days}: certificates must be valid at least one day")
+    out = Path(out)
+    if router_hosts is None:
+        router_hosts = (keep and issued_hosts(out)) or DEFAULT_ROUTER_HOSTS
     hosts = _check_hosts(tuple(router_hosts))
     identities = roster(robots, pool)
-    out = Path(out)
     held = _held(out)
     if held and not (force or keep):
         raise KeysExist(f"{out} already holds keys ({', '.join(held[:4])}"
                         f"{', ...' if len(held) > 4 else ''}): pass --force to replace them "
                         "all (a new CA), or --keep to add only what is missing")
+    wanted: list[tuple[str, str, tuple[str, ...]]] = [(ROUTER, ROUTER, hosts)]
+    wanted += [(who.dirname, who.name, ()) for who in identities]
+    ca = _kept_authority(out, wanted) if keep else None
     out.mkdir(parents=True, exist_ok=True)
     (out / ".gitignore").write_text("*\n")
     if force:
         _remove_issued(out)
-    if keep and (out / CA_DIR / CA_KEY).exists():
-        ca = Authority.load(out / CA_DIR)
-    else:
+    if ca is None:
         ca = Authority.create(days)
         ca.save(out / CA_DIR)
     written = []
-    wanted: list[tuple[str, str, tuple[str, ...]]] = [(ROUTER, ROUTER, hosts)]
-    wanted += [(who.dirname, who.name, ()) for who in identities]
     for dirname, common_name, server_hosts in wanted:
-        if keep and _complete(out / dirname):
+        if keep and _still_valid(out / dirname, ca, server_hosts):
             continue
         cert, key = ca.issue(common_name, days, server_hosts)
         _save_identity(out, dirname, ca, cert, key)
@@ -244,6 +254,94 @@ def issue(out: Path, robots: int, pool: int, router_hosts: tuple[str, ...] = DEF
                                       "router_hosts": list(hosts)}, indent=2) + "\n").encode(),
            0o644)
     return written
+
+
+def issued_hosts(out: Path) -> tuple[str, ...] | None:
+    """The router hosts ``out`` was issued for (its roster, else its router certificate)."""
+    try:
+        hosts = json.loads((Path(out) / ROSTER).read_text())["router_hosts"]
+        if isinstance(hosts, list) and hosts and all(isinstance(h, str) for h in hosts):
+            return tuple(hosts)
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    cert = _load_cert(Path(out) / ROUTER / CERT_FILE)
+    names = _server_names(cert) if cert is not None else None
+    return tuple(str(n.value) for n in names) if names else None
+
+
+def _load_cert(path: Path):
+    from cryptography import x509
+
+    try:
+        return x509.load_pem_x509_certificate(path.read_bytes())
+    except (OSError, ValueError):
+        return None
+
+
+def _server_names(cert) -> list | None:
+    from cryptography import x509
+
+    try:
+        return list(cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value)
+    except x509.ExtensionNotFound:
+        return None
+
+
+def _kept_authority(out: Path, wanted: list[tuple[str, str, tuple[str, ...]]]) \
+        -> Authority | None:
+    """The CA ``keep`` issues with: the directory's (its key only when something must be
+    signed), or None for a new one when the directory holds no certificate yet. Raises
+    ValueError, with what to do, when the certificates kept would not match the CA."""
+    from cryptography.hazmat.primitives import serialization
+
+    ca_dir = out / CA_DIR
+    cert = _load_cert(ca_dir / CA_FILE)
+    issued = sorted(str(p.parent.relative_to(out)) for p in out.glob(f"*/{CERT_FILE}")) \
+        if out.is_dir() else []
+    if cert is None:
+        if not issued:
+            return None
+        raise ValueError(
+            f"{out}: --keep cannot keep {', '.join(issued[:4])}{', ...' if len(issued) > 4 else ''}"
+            f" without the CA that signed them, and {ca_dir / CA_FILE} is missing or unreadable:"
+            f" restore {ca_dir}/, or pass --force instead of --keep to replace every key (a new"
+            " CA; every role then needs its new directory)")
+    ca = Authority(cert, None)
+    stale = [d for d, _, server_hosts in wanted if not _still_valid(out / d, ca, server_hosts)]
+    if not stale:
+        return ca  # nothing to sign: the CA's key is not needed (it may be kept elsewhere)
+    what = f"{', '.join(stale[:4])}{', ...' if len(stale) > 4 else ''}"
+    try:
+        key = serialization.load_pem_private_key((ca_dir / CA_KEY).read_bytes(), None)
+    except (OSError, ValueError, TypeError) as err:
+        why = "is missing" if isinstance(err, FileNotFoundError) else f"is unreadable ({err})"
+        raise ValueError(
+            f"{out}: --keep must sign {what} with the CA of the certificates kept, and its key "
+            f"{ca_dir / CA_KEY} {why}: restore it, or pass --force instead of --keep to replace "
+            "every key (a new CA; every role then needs its new directory)") from None
+    if key.public_key().public_numbers() != cert.public_key().public_numbers():
+        raise ValueError(
+            f"{out}: {ca_dir / CA_KEY} is not the key of {ca_dir / CA_FILE}: restore the CA's "
+            "own key, or pass --force instead of --keep to replace every key (a new CA)")
+    return Authority(cert, key)
+
+
+def _still_valid(where: Path, ca: Authority, hosts: tuple[str, ...]) -> bool:
+    """Whether the identity in ``where`` is complete, signed by ``ca`` and trusts it, and (the
+    router's) is for exactly ``hosts``."""
+    if not _complete(where):
+        return False
+    cert = _load_cert(where / CERT_FILE)
+    if cert is None or _load_cert(where / CA_FILE) != ca.cert:
+        return False
+    try:
+        cert.verify_directly_issued_by(ca.cert)
+    except Exception:  # InvalidSignature, ValueError, TypeError: not this CA's
+        return False
+    if hosts:
+        names = _server_names(cert) or []
+        return set(names) == {_general_name(h) for h in hosts}
+    return True
 
 
 def _complete(where: Path) -> bool:

@@ -54,26 +54,40 @@ class Bridge:
         sink.log_map(grid.occupied, grid.explorable, grid.resolution)
 
     def on_frame(self, key: str, payload: bytes) -> None:
+        """Log one frame; a malformed one is a counted rejection (logged once, never raised,
+        and it changes nothing: its explored cells are not kept)."""
         from swarmrt.runtime.telemetry.sink import StepFrame
 
         msg = self.rejections.decode("telemetry", key, payload, "frame")
         if msg is None:
             return
+        scalars = {}
+        for name, value in msg["scalars"].items():
+            # the schema's free map carries any JSON-like value: only a number is a scalar
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                self.rejections.record("telemetry", codec.Rejected(
+                    "schema", f"frame.scalars.{name}: expected a number, got "
+                              f"{type(value).__name__}"), key)
+                return
+            scalars[name] = float(value)
         n = len(msg["headings"])
         cells = np.asarray(msg["explored"], dtype=np.int64)
-        self.mask[cells[cells < self.mask.size]] = True
-        explored = self.mask.reshape(self.grid.rows, self.grid.cols).copy() if len(cells) \
-            else None
+        mask, explored = self.mask, None
+        if len(cells):
+            mask = mask.copy()
+            mask[cells[cells < mask.size]] = True
+            explored = mask.reshape(self.grid.rows, self.grid.cols)
         try:
             frame = StepFrame(step=msg["step"], sim_time=msg["sim_time"],
                               robot_ids=np.arange(n),
                               positions=np.asarray(msg["positions"]).reshape(n, 2),
                               headings=msg["headings"], swarm_ids=msg["swarm_ids"],
                               is_leader=msg["leaders"], alive=msg["alive"], explored=explored,
-                              scalars={k: float(v) for k, v in msg["scalars"].items()})
+                              scalars=scalars)
         except ValueError as err:
             self.rejections.record("telemetry", codec.Rejected("schema", str(err)), key)
             return
+        self.mask = mask
         self.sink.log_step(frame)
 
     def on_event(self, key: str, payload: bytes) -> None:
@@ -91,24 +105,39 @@ def run_telemetry(endpoint: str, run_id: str, config: Path, out_dir: Path, mode:
     from swarmrt.sim.maps import resolve_env
 
     cfg = load_run_config(config)
+    grid = resolve_env(cfg.run.env)
     node = Node("telemetry", run_id, cfg, body=endpoint)
-    sink = open_sink(mode, out_dir, url, run_id, cfg.telemetry.decimation)
-    bridge = Bridge(sink, resolve_env(cfg.run.env), node.rejections)
-    node.on(node.keys.telemetry("frame"), bridge.on_frame)
-    node.on(node.keys.telemetry("event"), bridge.on_event)
-    node.answer_probes()
-    token = node.bus.declare_alive(node.keys.alive("telemetry"))
-    key = node.keys.clock()
-
-    def final() -> bool:
-        return node.sim_gone or any(m["final"] for m in node.mail.store.get(key, {}).values())
-
     try:
-        while not node.wait(final, 1.0):
+        sink = open_sink(mode, out_dir, url, run_id, cfg.telemetry.decimation)
+    except BaseException:
+        node.bus.close()
+        raise
+    token = None
+    try:
+        bridge = Bridge(sink, grid, node.rejections)
+        node.on(node.keys.telemetry("frame"), bridge.on_frame)
+        node.on(node.keys.telemetry("event"), bridge.on_event)
+        node.answer_probes()
+        token = node.bus.declare_alive(node.keys.alive("telemetry"))
+        while not node.wait(lambda: final_heard(node), 1.0):
             pass
     finally:
-        token.close()
+        if token is not None:
+            token.close()
         node.bus.close()
         stats = sink.close()
     log.info("telemetry done: %s", stats)
     return 0
+
+
+def final_heard(node) -> bool:
+    """Whether the sim is gone or its newest clock is the final one. The bridge needs no clock
+    but the newest (clocks are accepted only in order, so the final clock is the newest one
+    heard, and a repeated copy is checked against the newest): older ones are dropped here, so
+    the node's mailbox holds one clock however long the run is, and this check is O(1)."""
+    last = node.mail.last_clock
+    if last is None:
+        return node.sim_gone
+    node.mail.forget_before(last)
+    clock = node.mail.get(node.keys.clock(), last)
+    return node.sim_gone or (clock is not None and bool(clock["final"]))

@@ -99,8 +99,9 @@ def render_rrd(
     Raises:
         FileNotFoundError: ``rrd`` is not a file.
         ValueError: ``size`` is below 320x240.
-        RenderError: ``rrd`` is not a recording with a ``step`` timeline, or the viewer did not
-            start, could not open it, stopped answering or never settled.
+        RenderError: ``rrd`` is not a recording with a ``step`` timeline, ``rerun analytics
+            disable`` failed (the viewer is then not started), or the viewer did not start,
+            could not open it, stopped answering or never settled.
     """
     rrd = Path(rrd).resolve()
     if not rrd.is_file():
@@ -115,13 +116,7 @@ def render_rrd(
     with tempfile.TemporaryDirectory(prefix="swarmrt-rerun-") as tmp:
         home = Path(tmp)
         env = _private_env(home)
-        subprocess.run(
-            [*rerun_command(), "analytics", "disable"],
-            env=env,
-            check=True,
-            capture_output=True,
-            timeout=60,
-        )
+        _disable_analytics(env)
         port = free_port(BIND)
         stderr = home / "viewer.log"
         args = [
@@ -168,6 +163,26 @@ def _private_env(home: Path) -> dict[str, str]:
         "XDG_RUNTIME_DIR": str(runtime),
         "RUST_LOG": "error",
     }
+
+
+def _disable_analytics(env: dict[str, str]) -> None:
+    """``rerun analytics disable`` in the viewer's private config; a RenderError saying why
+    when it fails (the viewer is not started then: it would send analytics)."""
+    command = [*rerun_command(), "analytics", "disable"]
+    try:
+        subprocess.run(command, env=env, check=True, capture_output=True, timeout=60)
+    except subprocess.CalledProcessError as exc:
+        said = " | ".join((exc.stderr or exc.stdout or b"").decode(errors="replace")
+                          .strip().splitlines()[-3:]) or "(it printed nothing)"
+        raise RenderError(
+            f"`{' '.join(command)}` exited with code {exc.returncode} ({said}); the viewer was "
+            "not started, so that it sends no analytics: check the rerun-sdk install "
+            "(pip install rerun-sdk==0.41.*) or set RERUN_CLI_PATH to a working rerun"
+        ) from None
+    except subprocess.TimeoutExpired:
+        raise RenderError(f"`{' '.join(command)}` did not finish within 60 s") from None
+    except OSError as exc:
+        raise RenderError(f"cannot run `{' '.join(command)}`: {exc}") from None
 
 
 def _wait_listening(viewer: subprocess.Popen[bytes], port: int, stderr: Path) -> None:
