@@ -73,9 +73,11 @@ def test_a_roster_needs_a_robot_and_a_pool_agent():
 
 def test_a_robot_publishes_only_its_own_keys():
     r3 = who("robot/3")
-    for key in (K.cmd(3), K.join(), K.report(3), K.done("robot/3"), K.role_stats("robot/3")):
+    for key in (K.cmd(3), K.join(), K.report(3), K.role_stats("robot/3")):
         assert may_publish(r3, RUN, key), key
-    for key in (K.cmd(4), K.report(4), K.done("robot/4"), K.role_stats("robot/4"), K.clock(),
+    # a robot sends no done (its cmd is what the sim waits for): not even its own
+    for key in (K.done("robot/3"), K.cmd(4), K.report(4), K.done("robot/4"),
+                K.role_stats("robot/4"), K.clock(),
                 K.plan(), K.obs(3), K.swarm_cmd(0), K.swarm_stats(0), K.join_ack("n1"),
                 K.admin("fault"), K.telemetry("frame"), K.done("system"),
                 Keys("other").cmd(3)):

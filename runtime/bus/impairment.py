@@ -124,16 +124,6 @@ class ConfigError(ValueError):
     """An invalid impairment rule; the message names the offending key."""
 
 
-def robot_receiver(robot: int) -> str:
-    """Receiver name of a robot."""
-    return f"robot/{robot}"
-
-
-def swarm_agent_receiver(swarm: int) -> str:
-    """Receiver name of the swarm agent serving ``swarm``."""
-    return f"swarm-agent/{swarm}"
-
-
 @dataclass(frozen=True)
 class GilbertElliott:
     """Two-state bursty loss: Good and Bad, with a loss probability in each."""
@@ -680,6 +670,8 @@ class ImpairmentModel:
         rel, sender, receiver = relative(key), radio_endpoint(key), _receiver(receiver)
         entity = link_entity(rel, receiver)
         with self._lock:
+            # one consistent snapshot: apply_fault replaces the list, never changes it in
+            # place, so these rules match this table and this mask after the lock is let go
             rules, table = self._rules, self._table
             selected = self._selected.get((rel, receiver))
             if selected is None:
@@ -713,32 +705,39 @@ class ImpairmentModel:
             return bool(states[n - 1])
 
     def apply_fault(self, command: Mapping[str, Any]) -> list[dict[str, Any]]:
-        """Apply an admin ``fault`` message effective from its ``step``; return the rules."""
+        """Apply an admin ``fault`` message effective from its ``step``; return the rules.
+
+        The rules are replaced, never changed in place (copy on write, under the lock): a
+        reader that took ``self._rules`` keeps a list that matches its table and masks."""
         step, action, args = _fault_parts(command)
         with self._lock:
+            rules = list(self._rules)
             if action == "heal":
-                self._heal(step, args)
+                _heal(rules, step, args)
             elif action != "show":
-                self._rules.append(_fault_rule(step, action, args))
-            self._table = rule_table(self._rules)
+                rules.append(_fault_rule(step, action, args))
+            self._rules = rules
+            self._table = rule_table(rules)
             self._selected.clear()
         return self.describe()
-
-    def _heal(self, step: int, args: Mapping[str, Any]) -> None:
-        unknown = [k for k in args if k != "kind"]
-        if unknown:
-            raise ConfigError(f"fault.args.{unknown[0]}: heal takes only 'kind'")
-        kind = args.get("kind")
-        if kind is not None and kind not in KINDS:
-            raise ConfigError(f"fault.args.kind: {kind!r}; use one of {', '.join(KINDS)}")
-        for i, rule in enumerate(self._rules):
-            if (kind is None or rule.kind == kind) and (rule.to_step is None
-                                                        or rule.to_step > step):
-                self._rules[i] = dataclasses.replace(rule, to_step=max(step, rule.from_step))
 
     def describe(self) -> list[dict[str, Any]]:
         """Every rule as a config dict, in order (the answer to ``show``)."""
         return [r.to_config() for r in self.rules]
+
+
+def _heal(rules: list[Rule], step: int, args: Mapping[str, Any]) -> None:
+    """End, from ``step``, every rule of ``rules`` (of ``args.kind``) still in force then."""
+    unknown = [k for k in args if k != "kind"]
+    if unknown:
+        raise ConfigError(f"fault.args.{unknown[0]}: heal takes only 'kind'")
+    kind = args.get("kind")
+    if kind is not None and kind not in KINDS:
+        raise ConfigError(f"fault.args.kind: {kind!r}; use one of {', '.join(KINDS)}")
+    for i, rule in enumerate(rules):
+        if (kind is None or rule.kind == kind) and (rule.to_step is None
+                                                    or rule.to_step > step):
+            rules[i] = dataclasses.replace(rule, to_step=max(step, rule.from_step))
 
 
 def _fault_parts(command: Mapping[str, Any]) -> tuple[int, str, Mapping[str, Any]]:

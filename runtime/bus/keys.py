@@ -103,8 +103,9 @@ ROUTES: dict[str, Route] = {
               "before step 0: proves the routes of every role both ways (two rounds)"),
         Route("ready", "ctl/ready/<role>", (*_AGENTS, "telemetry"), ("sim",), "ready",
               "control", "a role's answer to a probe, on each of its sessions"),
-        Route("done", "ctl/done/<role>", _AGENTS, ("sim",), "done", "control",
-              "a role has published everything for step t"),
+        Route("done", "ctl/done/<role>", ("swarm-agent", "system-agent"), ("sim",), "done",
+              "control", "an agent has published everything for step t (robots send none: "
+              "their cmd is their done)"),
         Route("role_stats", "ctl/stats/<role>", _AGENTS, ("sim",), "role_stats", "control",
               "a role's link and rejection counters, sent once at exit"),
         Route("alive", "alive/<role>", _PROCESSES, _PROCESSES, None, "control",
@@ -377,6 +378,37 @@ def parse(key: str) -> tuple[str, int | str | None]:
         return head, _rest(key, c[1:], "topic")
     known = ", ".join(r.pattern for r in ROUTES.values())
     raise BadKey(f"unknown key {key!r}: known keys (below swarmrt/<run>/) are {known}")
+
+
+_ROLE_RE = re.compile(r"^(robot|swarm-agent)/(0|[1-9][0-9]{0,8})$")
+SINGLE_ROLES = ("sim", "system", "system-agent", "telemetry", "operator")
+"""Role and token names without an id: ``system`` is the system agent's role name,
+``system-agent`` its token's."""
+
+
+def parse_role(name: str) -> tuple[str, int | None]:
+    """Split a role or token name, as in ``ctl/<...>/<role>`` and ``alive/<role>``:
+    ``robot/3`` -> ``("robot", 3)``, ``swarm-agent/1`` -> ``("swarm-agent", 1)``, a name
+    without an id (:data:`SINGLE_ROLES`) -> ``(name, None)``. Raises :class:`BadKey` for
+    anything else (``robot/x``, ``robot/²``, ``robot/007``, ``nobody``), so a handler never
+    meets an id it cannot convert."""
+    if isinstance(name, str) and name in SINGLE_ROLES:
+        return name, None
+    m = _ROLE_RE.match(name) if isinstance(name, str) else None
+    if m is None:
+        raise BadKey(f"bad role {name!r}: one of {', '.join(SINGLE_ROLES)}, robot/<id> or "
+                     "swarm-agent/<k>")
+    return m.group(1), int(m.group(2))
+
+
+def key_role(keys: Keys, key: str, family: str) -> tuple[str, int | None]:
+    """The role named by a concrete key of ``family`` (``alive``, ``ready``, ``done``,
+    ``role_stats``) of this run, split by :func:`parse_role`; :class:`BadKey` when the key
+    is of another family or run, or its role is malformed."""
+    got, name = keys.parse(key)
+    if got != family:
+        raise BadKey(f"key {key!r} is a {got!r} key, not {family!r}")
+    return parse_role(name)
 
 
 def link_class(key: str) -> str:

@@ -7,7 +7,8 @@ between ``<!-- generated: NAME -->`` and ``<!-- end -->``, each marker a line of
 - ``keys``: every key family of :data:`~swarmrt.runtime.bus.keys.ROUTES` (pattern, link class,
   publishers, subscribers, message type, meaning, the topics of a ``<topic>`` family);
 - ``messages``: every message type of :data:`~swarmrt.runtime.bus.codec.SCHEMAS` with every
-  field, its type, range and meaning.
+  field, its type, range and meaning, and whether it may be absent (``optional``, with the
+  value it then decodes as).
 
 From the repository's root (the path is optional, ``docs/protocol.md`` by default):
 
@@ -72,7 +73,20 @@ def field_type(f: Field) -> str:
         text = f.kind
     if f.nullable:
         text += " or null"
+    if f.optional:
+        text += f" (optional; absent: {_value(f.default)})"
     return text
+
+
+def _value(x: object) -> str:
+    """A default value as the tables write it (msgpack's JSON-like values)."""
+    if x is None:
+        return "null"
+    if isinstance(x, bool):
+        return "true" if x else "false"
+    if isinstance(x, list | tuple):
+        return "[" + ", ".join(_value(v) for v in x) + "]"
+    return repr(x) if isinstance(x, str) else _num(x)
 
 
 def _num(x: float | None) -> str:

@@ -9,8 +9,9 @@ name (:class:`Identity`: ``sim``, ``robot/3``, ``swarm-agent/0``, ``system``, ``
 and nothing else, lets each name
 
 - *publish* (ingress ``put``) only the keys its role publishes, with its own id bound in them:
-  ``robot/3`` may put ``body/3/cmd``, ``body/join``, ``radio/robot/3/report``,
-  ``ctl/done/robot/3`` and ``ctl/stats/robot/3``, and nothing else;
+  ``robot/3`` may put ``body/3/cmd``, ``body/join``, ``radio/robot/3/report`` and
+  ``ctl/stats/robot/3``, and nothing else (no ``ctl/done/robot/3``: a robot sends no
+  ``done``, its ``cmd`` is what the sim waits for);
 - *subscribe* (ingress ``declare_subscriber``, egress ``put``) only to what its role subscribes
   to, a robot only to keys addressed to itself (``body/3/obs``, not ``body/4/obs``);
 - *hold* only its own liveliness token (``alive/robot/3``) and watch tokens where its role does;

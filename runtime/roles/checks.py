@@ -3,12 +3,15 @@
 A message that passes its codec schema may still name a robot the run does not have, a swarm
 other than its key's, or lists of mismatched lengths; any of these would index past the
 receiver's arrays. The check returns the rejection as ``"kind: detail"`` (counted by the node),
-or None.
+or None. Liveliness tokens are read the same way (:func:`pool_agent_token`): their names are
+parsed by :mod:`swarmrt.runtime.bus.keys`, and a bad one is counted, not converted by hand.
 """
 
 from __future__ import annotations
 
-from swarmrt.runtime.bus.node import Check, Message
+from swarmrt.runtime.bus import codec
+from swarmrt.runtime.bus.keys import BadKey, key_role
+from swarmrt.runtime.bus.node import Check, Message, Node
 
 
 def _robot_id_check(n: int):
@@ -31,9 +34,14 @@ def _swarm_check(key: str, msg: Message) -> str | None:
 def content_check(msg_type: str, cfg) -> Check:
     """The check of a message's ids and lengths against the run (beyond its schema): ids
     of robots the run has, its swarm's own id on a swarm key, lists that belong together
-    of equal length. A message failing it would index past the receiver's arrays."""
+    of equal length, no more swarms in a plan than ``[system] swarm_agents``. A message
+    failing it would index past the receiver's arrays (or, a plan, overflow the clock)."""
     n = cfg.run.robots
     pool = cfg.system.swarm_agents + 1
+    # at most this many swarms exist at once (a branch or a new swarm needs fewer; the first
+    # plan's one swarm of every robot exists whatever the pool): the sim's clock carries a
+    # link row per swarm, sized for that many by the config check (runtime/config.py)
+    most_swarms = max(cfg.system.swarm_agents, 1)
     sectors = cfg.swarm.mobility_sectors
     ids = _robot_id_check(n)
 
@@ -73,6 +81,9 @@ def content_check(msg_type: str, cfg) -> Check:
                 problem = f"range: a sector outside [-1, {sectors})"
             return problem
         if msg_type == "plan":
+            if len(msg["swarms"]) > most_swarms:
+                return (f"range: a plan of {len(msg['swarms'])} swarms; the run has at most "
+                        f"{most_swarms} ([system] swarm_agents)")
             sids = [e["swarm"] for e in msg["swarms"]]
             if len(set(sids)) != len(sids):
                 return "schema: a swarm listed twice in the plan"
@@ -87,3 +98,23 @@ def content_check(msg_type: str, cfg) -> Check:
 
     return check
 
+
+def pool_agent_token(node: Node, key: str, alive: bool, pool: int) -> int | None:
+    """The pool index of a liveliness token ``alive/swarm-agent/<k>`` of the run's pool, or
+    None for any other token. A token whose name is no role (``alive/swarm-agent/x``) or a
+    pool agent the run does not have (``k >= pool``) is counted (``sender``) when it
+    appears, and ignored: a handler never meets an id it cannot use."""
+    try:
+        kind, number = key_role(node.keys, key, "alive")
+    except BadKey as err:
+        if alive:
+            node.rejections.record(node.name, codec.Rejected("sender", str(err)), key)
+        return None
+    if kind != "swarm-agent":
+        return None
+    if number >= pool:
+        if alive:
+            why = f"token of swarm-agent/{number}: the run's pool has {pool} agents"
+            node.rejections.record(node.name, codec.Rejected("sender", why), key)
+        return None
+    return number

@@ -40,8 +40,8 @@ import numpy as np
 
 from swarmrt.agents.roles import initial_plan, plan_beliefs
 from swarmrt.runtime.bus import codec
-from swarmrt.runtime.bus.impairment import LinkStats, geometry_link_state
-from swarmrt.runtime.bus.keys import BadKey
+from swarmrt.runtime.bus.impairment import EVENTS, LinkStats, geometry_link_state
+from swarmrt.runtime.bus.keys import LINK_CLASSES, BadKey, key_role
 from swarmrt.runtime.bus.node import Message, Node
 from swarmrt.runtime.episode.inproc import obs_message
 from swarmrt.runtime.episode.record import EpisodeRecord
@@ -72,6 +72,16 @@ MAX_ISSUES = 256
 """Lockstep issues listed in result.json (the counts in ``links`` cover all of them)."""
 STATS_GRACE = 3.0
 """Seconds the sim waits, after the final clock, for the next role's counters."""
+MAX_COUNT = 2**63 - 1
+"""A counter of a role's ``role_stats`` is an integer in [0, MAX_COUNT]."""
+NET_FAULTS = {"cut-radio": "cut", "net-loss": "shaped", "bandwidth": "shaped",
+              "pause": "paused", "kill": "killed"}
+"""``admin/net`` actions that put their target in a faulty state (``swarmrt fault``)."""
+NET_HEALS = {"heal-radio": "cut", "net-heal": "shaped", "unpause": "paused",
+             "restart": "killed"}
+"""``admin/net`` actions that end one state of their target."""
+_PER_NETWORK = ("cut", "shaped")
+"""States held per network of a container (``--network``, radio by default)."""
 
 
 class Simulator:
@@ -124,7 +134,10 @@ class Simulator:
         self.plan = initial_plan(self.cfg)
         self.answers: dict[int, dict[str, set[str]]] = {}
         self.issues: list[dict[str, Any]] = []
-        self.net_faults: list[tuple[int, str]] = []
+        self.net_faults: list[tuple[int, str] | tuple[int, str, dict[str, Any]]] = []
+        """Network and container faults recorded (admin/net): (step, action, its args)."""
+        self.pending_net: list[dict[str, Any]] = []
+        """The args of each network fault in ``pending_events``, in order."""
         self.sim_events: list[dict[str, Any]] = []
         self.wait_lost = LinkStats()
         self.telemetry_sent = np.zeros(self.grid.rows * self.grid.cols, dtype=bool)
@@ -191,52 +204,103 @@ class Simulator:
         return choice
 
     def _on_alive(self, key: str, alive: bool, link: str) -> None:
-        """Robots count as alive by their body link; agents by their radio link."""
-        role = key.split("/alive/", 1)[-1]
+        """Robots count as alive by their body link; agents by their radio link. A token
+        whose name is no role, or a robot or pool agent the run does not have, is ignored
+        and counted (``sender``) when it appears."""
+        try:
+            kind, number = key_role(self.node.keys, key, "alive")
+        except BadKey as err:
+            if alive:
+                self.node.rejections.record("sim", codec.Rejected("sender", str(err)), key)
+            return
+        role = kind if number is None else f"{kind}/{number}"
+        if number is not None and number >= (self.n if kind == "robot" else self.pool):
+            if alive:
+                why = (f"token of {role}: the run has {self.n} robots and a pool of "
+                       f"{self.pool} agents")
+                self.node.rejections.record("sim", codec.Rejected("sender", why), key)
+            return
         if role == "telemetry" and link == "body":
             self.telemetry_alive = alive
             self.telemetry_seen |= alive
-        elif role.startswith("robot/"):
-            if link != "body" or not role[6:].isdigit():
+        elif kind == "robot":
+            if link != "body":
                 return
-            rid = int(role[6:])
+            rid = number
             if alive:
                 self.robot_alive.add(rid)
             else:
                 self.robot_alive.discard(rid)
         elif link != "radio":
             return
-        elif role.startswith("swarm-agent/"):
+        elif kind == "swarm-agent":
             (self.agents_alive.add if alive else self.agents_alive.discard)(role)
         elif role == "system-agent":
             self.system_alive = alive
         k = self.node.keys
         owned = {"system-agent": k.plan()}.get(role) or (
-            k.done(role) if role.startswith("swarm-agent/") else
-            k.cmd(int(role[6:])) if role.startswith("robot/") and link == "body" else None)
+            k.done(role) if kind == "swarm-agent" else
+            k.cmd(number) if kind == "robot" and link == "body" else None)
         if not alive and owned is not None:
             # forget what it sent: a process restarted in its place is waited for once
             # it has kept a step (see _collect)
             self.node.mail.store.pop(owned, None)
 
-    def _done_check(self, key: str, msg: Message) -> str | None:
-        role = key.split("/ctl/done/", 1)[-1]
+    def _role_problem(self, key: str, msg: Message, family: str,
+                      roles: set[str]) -> str | None:
+        """Whether ``msg`` on ``key`` (of ``family``) names its key's role, one of ``roles``:
+        None, or the rejection as ``"kind: detail"``."""
+        try:
+            key_role(self.node.keys, key, family)
+        except BadKey as err:
+            return f"sender: {err}"
+        role = self.node.keys.parse(key)[1]
         if role != msg["role"]:
             return f"sender: role {msg['role']!r} in a message on {key}"
-        if role not in self.roles:
+        if role not in roles:
             return f"sender: unknown role {role!r} (not a robot, pool agent or the system)"
         return None
 
+    def _done_check(self, key: str, msg: Message) -> str | None:
+        """A ``done`` comes from a pool agent or the system agent: a robot sends none (its
+        ``cmd`` is what the sim waits for), so one on ``ctl/done/robot/<id>`` is refused."""
+        agents = self.roles - {f"robot/{i}" for i in range(self.n)}
+        problem = self._role_problem(key, msg, "done", self.roles)
+        if problem is None and msg["role"] not in agents:
+            problem = f"sender: {msg['role']} sends no done (a robot's cmd is its done)"
+        return problem
+
+    def _stamp_problem(self, msg: Message, step: int | None = None) -> str | None:
+        """The mailbox's stamp rule (docs/protocol.md, *Validation*; Mailbox in
+        runtime/bus/node.py) for the control messages the sim takes outside its mailbox:
+        ``future`` when stamped after ``newest + 2`` (newest: the sim's own newest step; the
+        sim owns the clock, so it judges this before its first clock too, where a role keeps
+        what comes early until its first clock), ``stale`` when stamped before ``step - depth
+        - 2`` (``step``: the sim's current step, unless given)."""
+        mail = self.node.mail
+        stamp = msg["step"]
+        newest = max(mail.step, self.clock_step,
+                     -1 if mail.last_clock is None else mail.last_clock)
+        if stamp > newest + 2:
+            return f"future: stamp {stamp} is ahead of step {newest}"
+        now = mail.step if step is None else step
+        if stamp < now - mail.depth - 2:
+            return f"stale: stamp {stamp} is older than step {now} - {mail.depth}"
+        return None
+
     def _on_stats(self, key: str, payload: bytes) -> None:
+        """A role's counters at exit; stored once its key, role, stamp and counters check out
+        (a malformed counter would break result.json's sums: counted, never raised)."""
         msg = self.node.rejections.decode("sim", key, payload, "role_stats")
-        if msg is not None and msg["role"] != key.split("/ctl/stats/", 1)[-1]:
-            why = f"role {msg['role']!r} in a message on {key}"
-            self.node.rejections.record("sim", codec.Rejected("sender", why), key)
-        elif msg is not None and msg["role"] not in self.roles:
-            why = f"unknown role {msg['role']!r} (not a robot, pool agent or the system)"
-            self.node.rejections.record("sim", codec.Rejected("sender", why), key)
-        elif msg is not None:
-            self.role_stats[msg["role"]] = msg
+        if msg is None:
+            return
+        problem = (self._role_problem(key, msg, "role_stats", self.roles)
+                   or self._stamp_problem(msg) or counters_problem(msg))
+        if problem:
+            kind, _, detail = problem.partition(":")
+            self.node.rejections.record("sim", codec.Rejected(kind, detail.strip()), key)
+            return
+        self.role_stats[msg["role"]] = msg
 
     def _on_fault(self, key: str, payload: bytes) -> None:
         self._on_admin(key, payload, net=False)
@@ -276,6 +340,7 @@ class Simulator:
             from_step, reason = self.clock_step + 1, ""
             self.pending_events.append(
                 (f"net {action} {json.dumps(msg['args'], sort_keys=True)}", action))
+            self.pending_net.append(dict(msg["args"]))
         elif action == "show":
             from_step, reason = -1, ""
         else:
@@ -458,13 +523,16 @@ class Simulator:
                 + self.telemetry_alive + sum(len(a) for a in self.answers.values()))
 
     def _on_ready(self, key: str, payload: bytes) -> None:
+        """A role's answer to a probe. Probes are stamped 0 (before step 0), so an answer is
+        judged stale against step 0: a late answer to the last probe is not stale."""
         msg = self.node.rejections.decode("sim", key, payload, "ready")
         if msg is None:
             return
-        if msg["role"] != key.split("/ctl/ready/", 1)[-1] or \
-                msg["role"] not in self.roles | {"telemetry"}:
-            why = f"answer of role {msg['role']!r} on {key}"
-            self.node.rejections.record("sim", codec.Rejected("sender", why), key)
+        problem = (self._role_problem(key, msg, "ready", self.roles | {"telemetry"})
+                   or self._stamp_problem(msg, step=0))
+        if problem:
+            kind, _, detail = problem.partition(":")
+            self.node.rejections.record("sim", codec.Rejected(kind, detail.strip()), key)
             return
         self.answers.setdefault(msg["round"], {}).setdefault(msg["role"], set()).update(
             msg["links"])
@@ -548,7 +616,8 @@ class Simulator:
         events, self.pending_events = self.pending_events, []
         for detail, net in events:
             if net is not None:  # a network fault: done now, outside the run
-                self.net_faults.append((t, net))
+                args = self.pending_net.pop(0) if self.pending_net else {}
+                self.net_faults.append((t, net, args))
                 detail = f"{detail} at step {t}"
             self._event("fault", -1, detail[:256])
         # a fault accepted from here on is in a later clock (see _apply_fault); commands are
@@ -719,12 +788,9 @@ class Simulator:
 
     def _expected(self, step: int) -> bool:
         """Whether a network or container fault injected on purpose (``swarmrt fault``,
-        recorded on admin/net) was in force at ``step``: what goes late then is expected."""
-        active = False
-        for at, action in self.net_faults:
-            if at <= step:
-                active = not action.startswith(("heal", "net-heal", "unpause"))
-        return active
+        recorded on admin/net) was in force at ``step``: what goes late then is expected.
+        Faults are in force per target (:func:`faults_in_force`)."""
+        return bool(faults_in_force(self.net_faults, step))
 
     def lockstep(self) -> dict[str, Any]:
         """result.json's verdict: "exact" when every step waited for everything it needed
@@ -767,6 +833,76 @@ class Simulator:
 
         return write_run(self.out_dir, self.grid, self.world.explored_mask(0), rec,
                          self.cfg.to_dict(), figure=not partial)
+
+
+def counters_problem(msg: Message) -> str | None:
+    """Whether a ``role_stats`` message's counters have the shape result.json sums: ``links``
+    ``{link class: {event: count}}`` and ``rejected`` ``{role: {kind: count}}``, every count
+    an integer in [0, MAX_COUNT]; None, or the rejection as ``"schema: detail"``."""
+    def count_problem(where: str, value: Any) -> str | None:
+        if isinstance(value, bool) or not isinstance(value, int) or \
+                not 0 <= value <= MAX_COUNT:
+            return f"schema: {where} = {value!r}: expected a count, an integer >= 0"
+        return None
+
+    links = msg["links"]
+    for link, events in links.items():
+        if link not in LINK_CLASSES:
+            return f"schema: links.{link}: not a link class ({', '.join(LINK_CLASSES)})"
+        if not isinstance(events, dict):
+            return f"schema: links.{link}: expected a map of event to count"
+        for event, n in events.items():
+            if event not in EVENTS:
+                return f"schema: links.{link}.{event}: not an event ({', '.join(EVENTS)})"
+            problem = count_problem(f"links.{link}.{event}", n)
+            if problem:
+                return problem
+    for role, kinds in msg["rejected"].items():
+        if not isinstance(kinds, dict):
+            return f"schema: rejected.{role}: expected a map of kind to count"
+        for kind, n in kinds.items():
+            if kind not in codec.KINDS:
+                return f"schema: rejected.{role}.{kind}: not a rejection kind"
+            problem = count_problem(f"rejected.{role}.{kind}", n)
+            if problem:
+                return problem
+    return None
+
+
+def faults_in_force(net_faults: list, step: int) -> set[tuple[str, str, str | None]]:
+    """The network and container faults in force at ``step``, as (container, state,
+    network or None): each ``admin/net`` note ``(at, action[, args])`` acts on its target
+    (``args.container``, ``args.network`` for the network actions, radio by default) from
+    step ``at`` on. ``cut-radio`` puts it in state ``cut`` until ``heal-radio``, ``net-loss``
+    and ``bandwidth`` in ``shaped`` until ``net-heal`` (per network), ``pause`` in ``paused``
+    until ``unpause``, ``kill`` in ``killed`` until ``restart``; a heal of one target ends
+    nothing on another. ``<action>-failed`` says that the latest ``action`` on that target
+    was not done: it is dropped."""
+    def target(args: dict[str, Any]) -> tuple[str, str]:
+        return str(args.get("container", "")), str(args.get("network", "radio"))
+
+    notes = [(entry[0], entry[1], entry[2] if len(entry) > 2 else {}) for entry in net_faults]
+    done: list[tuple[int, str, dict[str, Any]]] = []
+    for at, action, args in notes:
+        if not action.endswith("-failed"):
+            done.append((at, action, args))
+            continue
+        tried = action.removesuffix("-failed")
+        for i in range(len(done) - 1, -1, -1):
+            if done[i][1] == tried and target(done[i][2]) == target(args):
+                del done[i]
+                break
+    in_force: set[tuple[str, str, str | None]] = set()
+    for at, action, args in done:
+        if at > step:
+            continue
+        container, network = target(args)
+        state = NET_FAULTS.get(action) or NET_HEALS.get(action)
+        if state is None:
+            continue
+        item = (container, state, network if state in _PER_NETWORK else None)
+        (in_force.add if action in NET_FAULTS else in_force.discard)(item)
+    return in_force
 
 
 def run_sim(body: str, radio: str, run_id: str, config: Path, out_dir: Path,

@@ -9,7 +9,7 @@ from pathlib import Path
 from swarmrt.agents.roles import SwarmAgentRole, initial_plan
 from swarmrt.runtime.bus.node import Message, Node
 from swarmrt.runtime.roles.base import load_run_config, lockstep
-from swarmrt.runtime.roles.checks import content_check
+from swarmrt.runtime.roles.checks import content_check, pool_agent_token
 
 log = logging.getLogger("swarmrt")
 
@@ -102,12 +102,11 @@ class ReportSubscription:
     def on_alive(self, key: str, alive: bool) -> None:
         """A pool agent's token: when one that serves a swarm vanishes, hear the reports
         at once (a standby may be handed its swarm in the next plan)."""
-        role = key.split("/alive/", 1)[-1]
-        index = role.removeprefix("swarm-agent/")
-        if alive or not role.startswith("swarm-agent/") or not index.isdigit():
+        index = pool_agent_token(self.node, key, alive, self.node.cfg.system.swarm_agents + 1)
+        if alive or index is None:
             return
-        if int(index) in {e.get("agent", 0) for e in self._newest_plan()["swarms"]}:
-            self.dead.add(int(index))
+        if index in {e.get("agent", 0) for e in self._newest_plan()["swarms"]}:
+            self.dead.add(index)
             self.set(True)
 
     def _newest_plan(self) -> Message:

@@ -9,7 +9,7 @@ from pathlib import Path
 from swarmrt.agents.roles import SystemAgentRole, initial_plan
 from swarmrt.runtime.bus.node import Message, Node
 from swarmrt.runtime.roles.base import load_run_config, lockstep
-from swarmrt.runtime.roles.checks import content_check
+from swarmrt.runtime.roles.checks import content_check, pool_agent_token
 
 log = logging.getLogger("swarmrt")
 
@@ -23,12 +23,12 @@ def run_system_agent(radio: str, run_id: str, config: Path) -> int:
     node.subscribe(k.all_reports(), "report", content_check("report", cfg))
     node.subscribe(k.all_swarm_stats(), "swarm_stats", content_check("swarm_stats", cfg))
     live: set[int] = set()
+    pool = cfg.system.swarm_agents + 1
 
     def on_agent(key: str, alive: bool) -> None:
-        role = key.split("/alive/", 1)[-1]
-        index = role.removeprefix("swarm-agent/")
-        if role.startswith("swarm-agent/") and index.isdigit():
-            (live.add if alive else live.discard)(int(index))
+        index = pool_agent_token(node, key, alive, pool)
+        if index is not None:
+            (live.add if alive else live.discard)(index)
 
     node.watch_alive(node.bus, k.all_alive(), on_agent)
     token = node.bus.declare_alive(k.alive("system-agent"))
@@ -56,4 +56,5 @@ def run_system_agent(radio: str, run_id: str, config: Path) -> int:
         return True
 
     return lockstep(node, token, step)
+
 
