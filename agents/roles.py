@@ -267,7 +267,8 @@ class SystemAgentRole:
 
     def resume(self, t: int, reports: dict[int, Message], live_agents: set[int]) -> None:
         """Started mid-run: rebuild the swarm table from what the robots report."""
-        self.agent.restore(t, _resume_entries(reports, live_agents))
+        self.agent.restore(t, _resume_entries(reports, live_agents,
+                                              max(self.cfg.system.swarm_agents, 1)))
 
     def step(self, t: int, reports: dict[int, Message], stats: dict[int, Message],
              live_agents: set[int] | None = None) -> Message:
@@ -311,16 +312,22 @@ class SystemAgentRole:
         return system_choice(self.policy.decide_system(obs[None, :])[0])
 
 
-def _resume_entries(reports: dict[int, Message], live: set[int]) -> list[Message]:
-    """A swarm table rebuilt from the robots' beliefs (for a system agent restarted mid-run)."""
+def _resume_entries(reports: dict[int, Message], live: set[int],
+                    most: int) -> list[Message]:
+    """A swarm table rebuilt from the robots' beliefs (for a system agent restarted mid-run).
+
+    Robots that heard different plans may believe in more swarms than the pool serves: the
+    ``most`` largest are kept (ties: the lower id), and the others' robots are left in no
+    swarm, to rejoin or found one by the rule."""
     groups: dict[int, Message] = {}
     for rid, r in sorted(reports.items()):
         if r["swarm"] >= 0:
             g = groups.setdefault(r["swarm"], {"swarm": r["swarm"], "leader": r["leader"],
                                                "members": []})
             g["members"].append(rid)
+    kept = sorted(groups, key=lambda sid: (-len(groups[sid]["members"]), sid))[:most]
     agents = sorted(live)
-    entries = [groups[sid] for sid in sorted(groups)]
+    entries = [groups[sid] for sid in sorted(kept)]
     for i, e in enumerate(entries):
         e["agent"] = agents[i] if i < len(agents) else 0
     return entries

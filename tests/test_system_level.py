@@ -18,6 +18,7 @@ from hypothesis import strategies as st
 from swarmrt.agents.mobility import mobility_score, motion_agreement, predicted_position
 from swarmrt.agents.params import SystemParams
 from swarmrt.agents.system import Contacts, SwarmStats, SystemAgent, dead_end, good_directions
+from swarmrt.runtime.config import load
 from swarmrt.sim.kernels import DRIVE, IDLE, ROTATE
 
 N_ROBOTS = 20
@@ -674,3 +675,23 @@ def test_an_event_detail_too_long_for_the_plan_message_is_cut_to_fit():
     assert Event(10, "merge", 1, "short").detail == "short"
     plan = decode(encode("plan", step=10, swarms=[], events=[e.as_dict()], thresholds=None))
     assert plan["events"][0]["detail"] == e.detail
+
+
+def test_a_restarted_system_agent_keeps_no_more_swarms_than_the_pool_serves():
+    """Robots that heard different plans may report more swarms than there are swarm agents;
+    the rebuilt table keeps the largest (ties: the lower id) and leaves the rest in no swarm."""
+    from swarmrt.agents.roles import SystemAgentRole
+
+    cfg = load(None, {"system": {"swarm_agents": 2}})
+    sizes = {0: 3, 4: 6, 7: 6, 9: 5}  # swarm id -> robots believing in it
+    reports, rid = {}, 0
+    for sid, size in sizes.items():
+        for k in range(size):
+            reports[rid] = {"swarm": sid, "leader": rid - k, "robot": rid}
+            rid += 1
+    role = SystemAgentRole(cfg)
+    role.resume(50, reports, {0, 1, 2})
+    plan = role.agent.plan()
+    assert [e["swarm"] for e in plan] == [4, 7]
+    assert [len(e["members"]) for e in plan] == [6, 6]
+    assert [e["agent"] for e in plan] == [0, 1]
