@@ -288,9 +288,11 @@ def load(path: str | Path | None = None, overrides: dict[str, dict[str, Any]] | 
          ) -> RunConfig:
     """Load a TOML config file (or the defaults) and apply command-line overrides."""
     data: dict[str, Any] = {} if path is None else read_toml(path, "config file")
-    for section, values in (overrides or {}).items():
-        data.setdefault(section, {}).update(values)
     try:
+        for section, values in (overrides or {}).items():
+            if not isinstance(data.setdefault(section, {}), dict):
+                raise ConfigError(f"[{section}] must be a table, got {data[section]!r}")
+            data[section] = {**data[section], **values}
         return from_dict(data)
     except ConfigError as err:
         where = f"{path}: " if path is not None else ""

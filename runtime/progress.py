@@ -2,8 +2,9 @@
 
 On a terminal, a tqdm bar redrawn in place. Anywhere else (a log file, a pipe, CI) a redraw
 would pile hundreds of ``\\r`` frames onto one line, so a plain line is written instead every
-``every`` seconds, plus one at the end; ``emit`` sends those lines elsewhere (e.g. a logger, so a
-role process's log shows them with its other lines). ``quiet`` shows nothing. :meth:`Progress.write`
+``every`` seconds, plus one at the end (``every`` 0: no plain lines at all); ``emit`` sends those
+lines elsewhere (e.g. a logger, so a role process's log shows them with its other lines).
+``quiet`` shows nothing. :meth:`Progress.write`
 prints a message without tearing the bar, :meth:`Progress.begin` restarts the clock when the
 work proper starts after a start-up (a run's step 0).
 """
@@ -50,7 +51,7 @@ class Progress:
         desc: What is progressing, e.g. ``experiment``.
         unit: The unit's name, e.g. ``step``.
         stream: Where to show it (default stderr).
-        every: Seconds between plain lines off a terminal.
+        every: Seconds between plain lines off a terminal (0: no plain lines).
         quiet: Show nothing.
         emit: Where plain lines go instead of ``stream`` (then never a bar).
     """
@@ -75,7 +76,9 @@ class Progress:
                                     else {"ncols": FALLBACK_COLUMNS, "nrows": 20})
             self.bar = tqdm(total=self.total, desc=desc, unit=unit, file=self.stream,
                             unit_scale=True, mininterval=0.25, **size)
-        self.plain = not quiet and self.bar is None
+        self.plain = not quiet and self.bar is None and every > 0
+        self.unshown = True
+        """Whether the state has changed since the last plain line (close adds one then)."""
 
     def update_to(self, done: int, **figures: Any) -> None:
         """``done`` units so far (absolute, not an increment); ``figures`` shown beside."""
@@ -85,6 +88,8 @@ class Progress:
             self.bar.update(done - self.done)
             if figures:
                 self.bar.set_postfix_str(self._figures(), refresh=False)
+        if done != self.done or figures:
+            self.unshown = True
         self.done = done
         now = time.monotonic()
         if self.plain and now - self.last_line >= self.every:
@@ -114,6 +119,7 @@ class Progress:
             self.stream.write(self.line(now) + "\n")
             self.stream.flush()
         self.last_line = now
+        self.unshown = False
 
     def begin(self) -> None:
         """The work proper starts now: rate and ETA count from here (not from a start-up)."""
@@ -133,14 +139,15 @@ class Progress:
             self.stream.flush()
 
     def close(self) -> None:
-        """End the display (a last plain line off a terminal)."""
+        """End the display (off a terminal, a last plain line unless the last one shown is
+        already of the final state)."""
         if self.closed:
             return
         self.closed = True
         if self.bar is not None:
             self.bar.set_postfix_str(self._figures(), refresh=False)
             self.bar.close()
-        elif self.plain:
+        elif self.plain and self.unshown:
             self._plain_line(time.monotonic())
 
     def __enter__(self) -> Progress:

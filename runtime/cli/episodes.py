@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -45,8 +46,8 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", "-q", action="store_true",
                    help="no progress line (step, steps/s, R, swarms, faults, ETA) on stderr")
     p.add_argument("--progress-every", type=seconds, default=PROGRESS_EVERY,
-                   help="when stderr is not a terminal: seconds between two progress lines "
-                        f"(default {PROGRESS_EVERY:.0f})")
+                   help="when stderr is not a terminal: seconds between two progress lines, "
+                        f"0: none (default {PROGRESS_EVERY:.0f})")
 
 
 def load(path: Path | None, overrides: dict[str, dict[str, Any]]) -> RunConfig:
@@ -71,8 +72,6 @@ def cmd_run(args: argparse.Namespace) -> int:
     from swarmrt.runtime.run import run_episode
 
     overrides = _run_overrides(args)
-    if args.mode is None and getattr(args, "default_mode", None):
-        overrides.setdefault("run", {})["mode"] = args.default_mode
     cfg = load(args.config, overrides)
     if cfg.run.mode == "distributed":
         return cmd_up(args)
@@ -156,7 +155,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     from swarmrt.runtime.lab.calibrate import calibrate
 
     cfg = load(args.config, {"run": {"method": "A", "env": args.env}})
-    report = calibrate(cfg, args.episodes, args.low, args.high, args.max_steps)
+    report = calibrate(cfg, args.episodes, args.low, args.high, args.max_steps,
+                       config=args.config)
     print(json.dumps(report, indent=2))
     return 0
 
@@ -164,8 +164,10 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 def cmd_experiment(args: argparse.Namespace) -> int:
     """``swarmrt experiment``: methods x environments x episodes, in parallel."""
     from swarmrt.runtime.lab.experiment import load_experiment, run_experiment
-    from swarmrt.runtime.lab.note import write_doc
+    from swarmrt.runtime.lab.note import check_doc, write_doc
 
+    if args.doc is not None:
+        check_doc(args.doc)  # a note it cannot rewrite fails now, not after the runs
     report = run_experiment(args.config, args.out, workers=args.workers,
                             episodes=args.episodes, steps=args.steps)
     if args.doc is not None:
@@ -183,12 +185,14 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
 def cmd_study(args: argparse.Namespace) -> int:
     """``swarmrt study``: the communication-constraint study, or how long it would take."""
-    from swarmrt.runtime.lab.study import estimate_sweep, load_study, run_study
+    from swarmrt.runtime.lab.study import StudyError, estimate_sweep, load_study, run_study
 
     if args.estimate:
         study = load_study(args.config, episodes=args.episodes, steps=args.steps, out=args.out,
                            only_methods=args.methods)
-        workers = args.workers or 2
+        workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
+        if workers < 1:  # as `swarmrt study` without --estimate says
+            raise StudyError(f"--workers must be at least 1, got {workers}")
         print(f"timing one batch of each cost class of {study.source} ...", file=sys.stderr)
         estimate = estimate_sweep(study, workers, args.fraction)
         print(json.dumps(estimate, indent=2))

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -44,8 +45,10 @@ def choose_steps(median: np.ndarray, low: float, high: float) -> int | None:
 
 
 def calibrate(cfg: RunConfig, episodes: int = 8, low: float = 0.50, high: float = 0.60,
-              max_steps: int = 8000, chunk: int = CHUNK) -> dict[str, Any]:
-    """Find T for ``cfg`` (its method and environment; the CLI sets Method A, env A).
+              max_steps: int = 8000, chunk: int = CHUNK, config: str | Path | None = None
+              ) -> dict[str, Any]:
+    """Find T for ``cfg`` (its method and environment; the CLI sets Method A, env A);
+    ``config``: the run-config file ``cfg`` was read from, if any (for the command).
 
     Returns the chosen ``steps`` (None if the band is not reached: raise ``max_steps``), the
     median curve's value there, the per-episode spread at T (values, quartiles, min, max),
@@ -81,8 +84,9 @@ def calibrate(cfg: RunConfig, episodes: int = 8, low: float = 0.50, high: float 
     steps = choose_steps(median, low, high)
     entered = np.flatnonzero(median >= low)
     left = np.flatnonzero(median > high)
-    command = (f"swarmrt calibrate --env {cfg.run.env} --episodes {episodes} --low {low} "
-               f"--high {high} --max-steps {max_steps}")
+    where = "" if config is None else f" --config {Path(config).as_posix()}"
+    command = (f"swarmrt calibrate{where} --env {cfg.run.env} --episodes {episodes} "
+               f"--low {low} --high {high} --max-steps {max_steps}")
     report: dict[str, Any] = {
         "rule": "smallest T whose median R(T) over the episodes is in [low, high], aiming "
                 "for (low + high) / 2",

@@ -3,7 +3,8 @@
 An experiment config is a run config (every section of :mod:`swarmrt.runtime.config`, applied to
 every run) plus an ``[experiment]`` table:
 
-- ``methods``: list of methods (``A``, ``B``, ``random``), required;
+- ``methods``: list of methods (``A``, ``B``, ``C``, ``random``, ``levy``, ``frontier``),
+  required;
 - ``envs``: list of environments (``A``, ``B``, ``C``, ``cave:SEED`` or a map file), required;
 - ``episodes``: episodes per method x environment, required;
 - ``seed``: episode k (0-based) uses seed + k, the same seeds for every method and
@@ -60,16 +61,17 @@ import numpy as np
 from swarmrt.runtime.config import METHODS, ConfigError, RunConfig, from_dict, read_toml
 from swarmrt.runtime.episode.outputs import write_atomic
 from swarmrt.runtime.episode.record import EpisodeRecord
+from swarmrt.runtime.lab.checks import check_int, check_names, env_label
 from swarmrt.runtime.lab.stats import mann_whitney_u, quartiles
 from swarmrt.runtime.progress import Progress
-from swarmrt.sim.maps import BUILTIN_NAMES, MapError, resolve_env
+from swarmrt.sim.maps import MapError, resolve_env
 
 DEFAULT_SEED = 1000
 DEFAULT_BATCH = 20
 BASELINE = "A"
+"""The method every other method is compared with (improvement, Mann–Whitney p)."""
 LEARNED_OVER = {"C": "B"}
 """A method compared with the one it adds to as well (C: the learned policy on top of B)."""
-"""The method every other method is compared with (improvement, Mann–Whitney p)."""
 LATE_STEP = 500
 """A branch after this step is one the environment caused, not the deployment (issue 10's
 target: in Environment C, branch events after step 500)."""
@@ -122,12 +124,6 @@ class Experiment:
 # -- loading and validation ----------------------------------------------------------------
 
 
-def _env_label(spec: str) -> str:
-    """Built-in names upper-cased, anything else as written."""
-    text = spec.strip()
-    return text.upper() if text.upper() in BUILTIN_NAMES else text
-
-
 def env_slug(env: str) -> str:
     """An environment made file-name safe (``cave:7`` -> ``cave_7``)."""
     return re.sub(r"[^A-Za-z0-9_.]+", "_", env)
@@ -139,20 +135,11 @@ def run_slug(env: str, method: str, seed: int) -> str:
 
 
 def _int(where: str, value: Any, lo: int, hi: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ExperimentError(f"{where} must be an integer, got {value!r}")
-    if not lo <= value <= hi:
-        raise ExperimentError(f"{where} = {value} is out of range [{lo}, {hi}]")
-    return value
+    return check_int(where, value, lo, hi, ExperimentError)
 
 
 def _names(where: str, value: Any) -> list[str]:
-    if not isinstance(value, list) or not value:
-        raise ExperimentError(f"{where} must be a non-empty list of strings, got {value!r}")
-    for v in value:
-        if not isinstance(v, str) or not v.strip():
-            raise ExperimentError(f"{where} must hold non-empty strings, got {v!r}")
-    return list(value)
+    return list(check_names(where, value, error=ExperimentError))
 
 
 def experiment_from_dict(data: dict[str, Any], source: Path, episodes: int | None = None,
@@ -175,7 +162,7 @@ def experiment_from_dict(data: dict[str, Any], source: Path, episodes: int | Non
         if m not in METHODS:
             raise ExperimentError(f"[experiment] methods: unknown method {m!r}; expected one "
                                   f"of {', '.join(METHODS)}")
-    envs = [_env_label(e) for e in _names("[experiment] envs", exp["envs"])]
+    envs = [env_label(e) for e in _names("[experiment] envs", exp["envs"])]
     for where, items in (("methods", methods), ("envs", envs)):
         if len(set(items)) != len(items):
             raise ExperimentError(f"[experiment] {where} lists a value twice: {items}")
@@ -534,11 +521,11 @@ def _execute(tasks: list, workers: int, bar: RunProgress,
         pending = {t.ident: pool.apply_async(work, (t,)) for t in tasks}
         while pending:
             try:
-                ident, work = queue.get(timeout=0.2)
-                bar.advance(ident, work)
+                ident, steps = queue.get(timeout=0.2)
+                bar.advance(ident, steps)
                 while True:  # drain what else has arrived, then redraw
-                    ident, work = queue.get_nowait()
-                    bar.advance(ident, work)
+                    ident, steps = queue.get_nowait()
+                    bar.advance(ident, steps)
             except queue_module.Empty:
                 pass
             for ident in [i for i, r in pending.items() if r.ready()]:

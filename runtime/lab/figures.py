@@ -32,7 +32,8 @@ def method_colour(method: str) -> str:
     return METHOD_COLOURS.get(method, "#8c8c8c")
 
 
-def _save(fig, path: Path) -> None:
+def save_figure(fig, path: Path) -> None:
+    """Write ``fig`` to ``path`` (a temporary name, then renamed) and close it."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.{os.getpid()}.png")
     fig.savefig(tmp)
@@ -76,7 +77,7 @@ def final_rates_boxplot(finals: dict[str, dict[str, list[float]]], path: Path) -
     n = len(next(iter(next(iter(finals.values())).values())))
     fig.suptitle(f"Final exploration rate per environment and method ({n} episodes each)")
     fig.tight_layout()
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def progress_bands(curves: dict[str, dict[str, np.ndarray]], path: Path) -> None:
@@ -102,7 +103,7 @@ def progress_bands(curves: dict[str, dict[str, np.ndarray]], path: Path) -> None
     axes[0].set_ylabel("exploration rate R(t) (%)")
     axes[0].legend(loc="upper left", fontsize=8, title="band: IQR", title_fontsize=8)
     fig.tight_layout()
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def final_maps(maps: Iterable[tuple[Path, GridMap, np.ndarray, EpisodeRecord]]) -> None:
@@ -149,4 +150,4 @@ def event_timeline(events: list[list[tuple[int, str]]], steps: int, seeds: list[
     bar.grid(axis="x", alpha=0.3)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    _save(fig, path)
+    save_figure(fig, path)

@@ -23,6 +23,9 @@ from scipy import stats
 
 EXACT_MAX = 20
 """Largest sample size for which the exact distribution is used (when there are no ties)."""
+WILCOXON_EXACT_MAX = 50
+"""Most pairs (with a non-zero difference) for which :func:`wilcoxon_signed_rank` uses the
+exact distribution (when there are no ties)."""
 
 
 @dataclass(frozen=True)
@@ -85,7 +88,10 @@ class Wilcoxon:
 def wilcoxon_signed_rank(x: Sequence[float], y: Sequence[float]) -> Wilcoxon:
     """Two-sided Wilcoxon signed-rank test of paired samples x and y (the same seeds under
     two conditions): ``scipy.stats.wilcoxon`` on x - y, zero differences dropped ("wilcox"),
-    exact without ties for up to 50 pairs, else the normal approximation.
+    exact without ties (among the non-zero |x - y|) for up to :data:`WILCOXON_EXACT_MAX`
+    pairs, else the normal approximation (tie-corrected variance, no continuity correction).
+    The method is passed to scipy explicitly: its ``"auto"`` has changed between versions
+    (recent versions run a permutation test for small samples with ties).
 
     Raises:
         ValueError: if the samples differ in length, are empty or hold a NaN.
@@ -101,7 +107,10 @@ def wilcoxon_signed_rank(x: Sequence[float], y: Sequence[float]) -> Wilcoxon:
     nonzero = d[d != 0.0]
     if len(nonzero) == 0:
         return Wilcoxon(0.0, 1.0, 0)
-    result = stats.wilcoxon(nonzero, zero_method="wilcox", alternative="two-sided")
+    ties = len(np.unique(np.abs(nonzero))) < len(nonzero)
+    exact = not ties and len(nonzero) <= WILCOXON_EXACT_MAX
+    result = stats.wilcoxon(nonzero, zero_method="wilcox", alternative="two-sided",
+                            method="exact" if exact else "asymptotic", correction=False)
     return Wilcoxon(float(result.statistic), min(1.0, float(result.pvalue)), len(nonzero))
 
 

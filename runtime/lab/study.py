@@ -3,7 +3,7 @@
 The paper leaves "performance under communication-constrained conditions" to future work; a
 study config (``experiments/comm.toml``) says which conditions to run:
 
-- ``[study]``: ``methods`` (the methods with agents: ``A``, ``B``), ``envs``, ``episodes``
+- ``[study]``: ``methods`` (the methods with agents: ``A``, ``B``, ``C``), ``envs``, ``episodes``
   per cell, ``seed`` (episode k uses seed + k, the same for every cell: a paired design),
   ``steps``, ``out`` (default ``results/<stem>``), ``batch`` (most episodes one task steps
   together), ``references`` (methods run once per environment without impairment, as
@@ -62,6 +62,7 @@ from swarmrt.runtime.config import (
 )
 from swarmrt.runtime.episode.outputs import write_atomic
 from swarmrt.runtime.episode.record import EpisodeRecord
+from swarmrt.runtime.lab.checks import check_int, check_names, env_label
 from swarmrt.runtime.lab.experiment import (
     RunProgress,
     _execute,
@@ -72,7 +73,7 @@ from swarmrt.runtime.lab.experiment import (
     report_progress,
     run_slug,
 )
-from swarmrt.sim.maps import BUILTIN_NAMES, MapError, resolve_env
+from swarmrt.sim.maps import MapError, resolve_env
 
 REFERENCES = ("random", *BASELINES)
 """Methods a study may run as unimpaired reference lines."""
@@ -145,6 +146,9 @@ class Study:
     burst_length: int
     scenarios: tuple[tuple[str, dict[str, Any]], ...]
     sections: dict[str, Any] = field(default_factory=dict)
+    only: tuple[str, ...] | None = None
+    """The methods whose cells run now (``--methods``; None: every method). The study is
+    still all of ``methods``: study.json and the report describe every one of them."""
 
     def seeds(self) -> list[int]:
         """The seed of each episode: seed + k."""
@@ -176,6 +180,16 @@ class Study:
         ref = Condition(CLEAN, "reference", {})
         cells += [Cell(ref, env, m) for env in self.envs for m in self.references]
         return cells
+
+    def selected(self) -> tuple[str, ...]:
+        """The methods whose cells run now (:attr:`only`, else every method)."""
+        return self.methods if self.only is None else self.only
+
+    def run_cells(self) -> list[Cell]:
+        """The cells to run now: those of the :meth:`selected` methods, and the references."""
+        chosen = self.selected()
+        return [c for c in self.cells() if c.condition.kind == "reference" or
+                c.method in chosen]
 
     def run_config(self, cell: Cell, seed: int = 0) -> RunConfig:
         """The effective config of one run of a cell."""
@@ -232,22 +246,12 @@ def rule_window(sections: dict[str, Any]) -> tuple[int, int] | None:
 
 
 def _int(where: str, value: Any, lo: int, hi: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
-        raise StudyError(f"{where} must be an integer in [{lo}, {hi}], got {value!r}")
-    return value
+    return check_int(where, value, lo, hi, StudyError)
 
 
 def _names(where: str, value: Any, allowed: tuple[str, ...] | None = None,
            empty: bool = False) -> tuple[str, ...]:
-    if not isinstance(value, list) or (not value and not empty) or \
-            not all(isinstance(v, str) and v.strip() for v in value):
-        raise StudyError(f"{where} must be a non-empty list of strings, got {value!r}")
-    if len(set(value)) != len(value):
-        raise StudyError(f"{where} lists a value twice: {value}")
-    for v in value:
-        if allowed is not None and v not in allowed:
-            raise StudyError(f"{where}: unknown {v!r}; expected one of {', '.join(allowed)}")
-    return tuple(value)
+    return check_names(where, value, allowed, empty, StudyError)
 
 
 def _numbers(where: str, value: Any, lo: float, hi: float, integer: bool) -> tuple:
@@ -318,11 +322,6 @@ def _scenarios(data: Any, base: Path) -> tuple[tuple[str, dict[str, Any]], ...]:
     return tuple(out)
 
 
-def _env_label(spec: str) -> str:
-    text = spec.strip()
-    return text.upper() if text.upper() in BUILTIN_NAMES else text
-
-
 def study_from_dict(data: dict[str, Any], source: Path, episodes: int | None = None,
                     steps: int | None = None, out: Path | None = None,
                     only_methods: list[str] | None = None) -> Study:
@@ -345,10 +344,12 @@ def study_from_dict(data: dict[str, Any], source: Path, episodes: int | None = N
         if extra or not only_methods:
             raise StudyError(f"--methods {','.join(only_methods)}: each must be one of the "
                              f"study's methods ({', '.join(methods)})")
-        methods = tuple(m for m in methods if m in only_methods)
+        only = tuple(m for m in methods if m in only_methods)
+    else:
+        only = None
     references = _names("[study] references", study.get("references", []), REFERENCES,
                         empty=True)
-    envs = tuple(_env_label(e) for e in _names("[study] envs", study["envs"]))
+    envs = tuple(env_label(e) for e in _names("[study] envs", study["envs"]))
     for env in envs:
         try:
             resolve_env(env)
@@ -380,7 +381,7 @@ def study_from_dict(data: dict[str, Any], source: Path, episodes: int | None = N
                  loss=grid["loss"], delay=grid["delay"], bursty=grid["bursty"],
                  burst_length=grid["burst_length"],
                  scenarios=_scenarios(study.get("scenario", []), source.parent),
-                 sections=sections)
+                 sections=sections, only=only)
 
 
 def load_study(path: str | Path, episodes: int | None = None, steps: int | None = None,
@@ -580,8 +581,7 @@ def describe(study: Study) -> dict[str, Any]:
 
 def plan_study(study: Study, workers: int) -> tuple[list[StudyTask], int]:
     """The tasks still to run and the number of runs already finished (checks OUT first)."""
-    cells = study.cells()
-    configs = [(cell, study.run_config(cell)) for cell in cells]
+    configs = [(cell, study.run_config(cell)) for cell in study.run_cells()]
     hashes = {cell.label: (config_hash(cfg), hashed_config(cfg)) for cell, cfg in configs}
     study.out.mkdir(parents=True, exist_ok=True)
     _manifest(study, hashes)
@@ -626,11 +626,13 @@ def run_study(config_path: str | Path, out: Path | None = None, workers: int | N
         raise StudyError(f"--workers must be at least 1, got {workers}")
     started = time.perf_counter()
     tasks, done = plan_study(study, workers)
-    total = len(study.cells()) * study.episodes
+    total = len(study.run_cells()) * study.episodes
     executed = sum(len(t.seeds) for t in tasks)
     stream = progress_stream if progress_stream is not None else sys.stderr
-    print(f"study {study.source}: {total} runs ({len(study.conditions())} conditions x "
-          f"{len(study.envs)} envs x {len(study.methods)} methods + "
+    now = "" if study.only is None else \
+        f" (--methods {','.join(study.only)} of {', '.join(study.methods)})"
+    print(f"study {study.source}: {total} runs{now} ({len(study.conditions())} conditions x "
+          f"{len(study.envs)} envs x {len(study.selected())} methods + "
           f"{len(study.references)} references, {study.episodes} episodes of {study.steps} "
           f"steps), {done} already done, {executed} to run on "
           f"{min(workers, max(len(tasks), 1))} worker(s), outputs in {study.out}", file=stream)
@@ -705,9 +707,11 @@ def estimate_sweep(study: Study, workers: int = 2, fraction: float = 0.1,
     """
     if not 0.0 < fraction <= 1.0:
         raise StudyError(f"--estimate fraction must be in (0, 1], got {fraction}")
+    if workers < 1:
+        raise StudyError(f"--workers must be at least 1, got {workers}")
     stream = stream if stream is not None else sys.stderr
     classes: dict[str, list[Cell]] = {}
-    for cell in study.cells():
+    for cell in study.run_cells():
         classes.setdefault(_cost_class(cell), []).append(cell)
     width = min(study.batch, study.episodes)
     seeds = study.seeds()[:width]
@@ -733,8 +737,8 @@ def estimate_sweep(study: Study, workers: int = 2, fraction: float = 0.1,
               f"cell {cell.label})", file=stream)
     episodes = {name: len(cells) * study.episodes for name, cells in classes.items()}
     estimated = sum(episodes[n] * seconds[n] for n in classes) / workers
-    return {"classes": len(classes), "runs": len(study.cells()) * study.episodes,
-            "world_steps": len(study.cells()) * study.episodes * study.steps,
+    return {"classes": len(classes), "runs": len(study.run_cells()) * study.episodes,
+            "world_steps": len(study.run_cells()) * study.episodes * study.steps,
             "workers": workers, "fraction": fraction, "batch": width,
             # three significant digits: a tiny study's estimate is well under 0.1 s
             "estimated_seconds": float(f"{estimated:.3g}"),

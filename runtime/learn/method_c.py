@@ -92,7 +92,8 @@ class TrainSection:
     validate_episodes: int = 24
     """Validation worlds, seeds ``validate_seed`` on."""
     validate_seed: int = 500
-    """First validation seed: neither the experiments' (1000..) nor training's (10^7..)."""
+    """First validation seed: neither the experiments' (1000..) nor training's (10^7..); the
+    last, ``validate_seed + validate_episodes - 1``, must stay below 1000."""
 
 
 @dataclass(frozen=True)
@@ -149,6 +150,12 @@ def train_config(data: dict[str, Any]) -> TrainConfig:
                      (t.validate_episodes >= 1, "[train] validate_episodes must be >= 1"),
                      (0 <= t.validate_seed < 1000, "[train] validate_seed must be in [0, 1000): "
                                                    "the experiments use 1000.."),
+                     (t.validate_seed + t.validate_episodes <= 1000,
+                      f"[train] validate_seed + validate_episodes = "
+                      f"{t.validate_seed + t.validate_episodes} must be at most 1000: the "
+                      f"validation seeds {t.validate_seed}.."
+                      f"{t.validate_seed + t.validate_episodes - 1} must stay below the "
+                      f"experiments' (1000..)"),
                      (a.num_envs >= 1, "[a2c] num_envs must be >= 1"),
                      (a.n_steps >= 1, "[a2c] n_steps must be >= 1"),
                      (a.total_timesteps >= 1, "[a2c] total_timesteps must be >= 1"),
@@ -170,7 +177,14 @@ def train_config(data: dict[str, Any]) -> TrainConfig:
     run = {"run": {"method": "C", "env": t.env, "robots": t.robots, "steps": t.episode_steps,
                    "seed": a.seed}}
     run.update({name: data[name] for name in _PASSED if name in data})
-    return TrainConfig(t, a, parts["reward"], act, from_dict(run))
+    cfg = from_dict(run)
+    period = cfg.system.decision_period
+    if t.episode_steps < 2 * period:
+        raise ConfigError(f"[train] episode_steps = {t.episode_steps} is shorter than two "
+                          f"decision periods ([system] decision_period = {period}): the first "
+                          f"period has no decision, so no transition would be learned; use "
+                          f"at least {2 * period} steps")
+    return TrainConfig(t, a, parts["reward"], act, cfg)
 
 
 def load_train_config(path: str | Path) -> TrainConfig:
