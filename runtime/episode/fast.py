@@ -535,10 +535,3 @@ class FastRunner:
                 rec.extra["links"] = self.radio.links_of(w)
         return self.records
 
-
-def run_fast(cfg: RunConfig, grid: GridMap, seeds: Sequence[int] | None = None,
-             record: bool = True) -> list[EpisodeRecord]:
-    """Run the config's episode for each seed (default: the config's seed)."""
-    seeds = [cfg.run.seed] if seeds is None else list(seeds)
-    return FastRunner(cfg, grid, seeds, record).run(cfg.run.steps)
-

@@ -110,19 +110,6 @@ class Authority:
                 .sign(key, hashes.SHA256()))
         return cls(cert, key)
 
-    @classmethod
-    def load(cls, ca_dir: Path) -> Authority:
-        """The CA kept in ``ca_dir``."""
-        from cryptography import x509
-        from cryptography.hazmat.primitives import serialization
-
-        try:
-            cert = x509.load_pem_x509_certificate((ca_dir / CA_FILE).read_bytes())
-            key = serialization.load_pem_private_key((ca_dir / CA_KEY).read_bytes(), None)
-        except (OSError, ValueError) as err:
-            raise ValueError(f"cannot load the CA of {ca_dir.parent}: {err}") from None
-        return cls(cert, key)
-
     def save(self, ca_dir: Path) -> None:
         """Write the CA's certificate and key into ``ca_dir``."""
         ca_dir.mkdir(mode=0o700, exist_ok=True)
