@@ -269,6 +269,7 @@ def test_fuzzed_run_completes_and_nothing_crashed(fuzzed):
     logs = run.logs()
     no_tracebacks(logs)
     assert "telemetry done" in logs["telemetry"]
+    assert "telemetry rejected messages" in logs["telemetry"]  # its counts, not in result.json
     assert (run.out / "run.rrd").stat().st_size > 0
     assert "exited with code" not in run.stderr.read_text()
 

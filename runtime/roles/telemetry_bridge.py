@@ -127,6 +127,9 @@ def run_telemetry(endpoint: str, run_id: str, config: Path, out_dir: Path, mode:
         node.bus.close()
         stats = sink.close()
     log.info("telemetry done: %s", stats)
+    rejected = node.rejections.as_dict()
+    if rejected:  # the lockstep does not wait for this role, so its counts are not in result.json
+        log.warning("telemetry rejected messages: %s", rejected)
     return 0
 
 
