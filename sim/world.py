@@ -109,7 +109,10 @@ class World:
 
     def __init__(self, grid: GridMap, n_robots: int, seeds, robot: RobotSpec = RobotSpec(),
                  sensors: SensorSpec = SensorSpec()) -> None:
-        seeds = np.atleast_1d(np.asarray(seeds, dtype=np.int64))
+        given = np.atleast_1d(np.asarray(seeds))
+        if given.size and given.dtype.kind not in "iu":
+            raise ValueError(f"seeds must be integers, got {given.dtype} {given.tolist()}")
+        seeds = given.astype(np.int64)
         if n_robots < 1:
             raise ValueError(f"n_robots must be >= 1, got {n_robots}")
         if seeds.ndim != 1 or not len(seeds):

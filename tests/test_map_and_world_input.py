@@ -110,3 +110,8 @@ def test_step_takes_integer_kinds_of_any_integer_type(grid):
     ob = b.step(np.full((1, 3), DRIVE, np.uint8), value, target.astype(np.int32))
     assert np.array_equal(a.pos, b.pos)
     assert np.array_equal(oa.odom_kind, ob.odom_kind) and (oa.odom_kind == DRIVE).all()
+
+
+def test_a_world_refuses_seeds_that_are_not_integers(grid):
+    with pytest.raises(ValueError, match="seeds must be integers"):
+        World(grid, 3, [1.5])

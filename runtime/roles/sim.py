@@ -913,10 +913,11 @@ def run_sim(body: str, radio: str, run_id: str, config: Path, out_dir: Path,
 
     cfg = load_run_config(config)
     node = Node("sim", run_id, cfg, body=body, radio=radio)
-    tokens = [bus.declare_alive(node.keys.alive("sim")) for bus in node.buses]
-    sim = Simulator(node, out_dir, pool, wait_telemetry, progress_every)
-    signal.signal(signal.SIGTERM, lambda *_: sim.stop())
+    tokens = []
     try:
+        tokens = [bus.declare_alive(node.keys.alive("sim")) for bus in node.buses]
+        sim = Simulator(node, out_dir, pool, wait_telemetry, progress_every)
+        signal.signal(signal.SIGTERM, lambda *_: sim.stop())
         result = sim.run()
     finally:
         for token in tokens:
