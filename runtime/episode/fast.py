@@ -161,6 +161,12 @@ class FastRunner:
                                  np.full((w, n), -1, np.int64), np.full((w, n, 2), np.nan),
                                  np.full((w, n), np.nan))
         c = self.contacts
+        self.flat_contacts = Contacts(c.heard.reshape(-1), c.stamp.reshape(w * n, n),
+                                      c.range.reshape(w * n, n), c.frame.reshape(-1),
+                                      c.pose_stamp.reshape(-1), c.q.reshape(w * n, 2),
+                                      c.phi.reshape(-1))
+        """The same arrays, one row per robot slot of every world: Contacts.record on them
+        folds in every world's reports at once (a robot slot is w * N + robot)."""
         self.world_contacts = [Contacts(c.heard[i], c.stamp[i], c.range[i], c.frame[i],
                                         c.pose_stamp[i], c.q[i], c.phi[i]) for i in range(w)]
         self.memory = SwarmMemory.new(w * n, n, cfg.swarm.memory)
@@ -478,21 +484,11 @@ class FastRunner:
         if self.decider is not None:
             self.coverage.record(fresh, rep.stamp[fresh], rep.odom_kind[fresh],
                                  rep.odom_value[fresh], rep.collided[fresh])
-        n = self.n
-        c = self.contacts
         stamp = rep.stamp[fresh]
-        heard = c.heard.reshape(-1)
-        heard[fresh] = np.maximum(heard[fresh], stamp)
-        posed = fresh[~np.isnan(rep.q[fresh, 0]) & ~np.isnan(rep.phi[fresh])]
-        c.frame.reshape(-1)[posed] = rep.leader[posed]
-        c.pose_stamp.reshape(-1)[posed] = rep.stamp[posed]
-        c.q.reshape(-1, 2)[posed] = rep.q[posed]
-        c.phi.reshape(-1)[posed] = rep.phi[posed]
         target = np.nan_to_num(rep.contact[fresh, 0], nan=-1).astype(np.int64)
-        ok = target >= 0
-        cell = fresh[ok] * n + target[ok]
-        self.contacts.stamp.reshape(-1)[cell] = stamp[ok]
-        self.contacts.range.reshape(-1)[cell] = rep.contact[fresh[ok], 1]
+        self.flat_contacts.record(fresh, stamp, target, rep.contact[fresh, 1])
+        self.flat_contacts.record_poses(fresh, stamp, rep.leader[fresh], rep.q[fresh],
+                                        rep.phi[fresh])
 
     def _swarm_stats(self, out: SwarmOutputs, j: int, stamp: int) -> SwarmStats:
         """The statistics of output row j of the swarm agents' outputs stamped ``stamp``."""
