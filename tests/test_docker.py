@@ -29,6 +29,7 @@ a rogue with a robot's certificate cannot end the episode with a forged clock.
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 import os
 import re
@@ -556,13 +557,17 @@ def test_cut_robot_is_alone_during_the_cut_and_in_a_swarm_after(scenario: Scenar
     # Its body kept working: it was never failed, and it commanded every step to the end.
     assert not [e for e in events if e["kind"] == "failed" and f"robot {r}'" in e["detail"]]
     # Its own reports (as heard on the radio router): they stopped with the cut (the last one
-    # before the heal is lost_after steps before the `lost`); the first one after the heal
-    # says it explores alone (role 0: no radio for more than radio_patience steps); later ones
-    # follow a swarm again.
-    before = [s for s, _, _ in scenario.reports if s < heal["step"]]
-    assert before and max(before) <= lost[0]["step"] - 30, (max(before), lost[0])
+    # before the heal is lost_after steps before the `lost`); right after the heal it explores
+    # alone (role 0: no radio for more than radio_patience steps); later ones follow a swarm
+    # again. Its first report after the heal may still follow its old swarm: that swarm's
+    # command (published every step) can reach it a step before the plan that dropped it.
+    before = [(s, swarm) for s, _, swarm in scenario.reports if s < heal["step"]]
+    assert before and max(before)[0] <= lost[0]["step"] - 30, (max(before), lost[0])
+    old_swarm = max(before)[1]
     after = [(s, role, swarm) for s, role, swarm in scenario.reports if s >= heal["step"]]
-    assert after and after[0][1] == 0, after[:5]
+    stale = list(itertools.takewhile(lambda report: report[1] != 0, after))
+    assert len(stale) <= 2 and all(swarm == old_swarm for _, _, swarm in stale), after[:5]
+    assert len(after) > len(stale) and after[len(stale)][1] == 0, after[:5]
     assert any(role != 0 and swarm >= 0 for _, role, swarm in after), after[-5:]
     # The recording: no swarm at the heal, a swarm right after the join.
     robots = read_rrd(scenario.results / "run.rrd")["/world/robots"].to_pylist()

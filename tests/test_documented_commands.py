@@ -106,7 +106,6 @@ RUN_BY: dict[str, str] = {
     "swarmrt up": "tests/test_distributed.py::test_same_trajectory_as_inproc",
     "swarmrt run --mode distributed": "tests/test_distributed.py::test_same_trajectory_as_inproc",
     "swarmrt run": "tests/test_cli_run.py::test_run_writes_every_output",
-    "swarmrt run --mode inproc": "tests/test_cli_run.py::test_inproc_mode_gives_the_same_episode_as_fast",
     "swarmrt run --method B --env B --out results/b": "tests/test_telemetry_run.py::test_the_recording_has_the_documented_entities",
     "swarmrt run --method B --env B": "tests/test_telemetry_run.py::test_the_recording_has_the_documented_entities",
     "swarmrt up --out results/latest": f"{_LIVE}::test_loss_acts_from_the_announced_step_in_every_process",
