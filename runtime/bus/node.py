@@ -51,6 +51,17 @@ class SimGone(RuntimeError):
     """The simulator process is gone (its liveliness token vanished or its clock stopped)."""
 
 
+def stamp_problem(stamp: int, newest: int, step: int, depth: int) -> str | None:
+    """The stamp rule of every radio, body and control message (docs/protocol.md,
+    *Validation*): ``future`` when stamped after ``newest + 2`` (newest: the newest step
+    known), ``stale`` when stamped before ``step - depth - 2``; None when neither."""
+    if stamp > newest + 2:
+        return f"future: stamp {stamp} is ahead of step {newest}"
+    if stamp < step - depth - 2:
+        return f"stale: stamp {stamp} is older than step {step} - {depth}"
+    return None
+
+
 class Mailbox:
     """Decoded, validated messages by key and stamp, filled by the node's own thread."""
 
@@ -125,15 +136,10 @@ class Mailbox:
             return f"sender: {key} is not a key of the schema"
         if family not in ("radio", "body", "control") or msg["type"] == "clock":
             return None
-        stamp = msg["step"]
         # ahead of the sim's newest clock heard (not of this process's own step, which
         # lags it when the sim stopped waiting for the process), nothing is genuine
-        now = self.step if self.last_clock is None else max(self.step, self.last_clock)
-        if stamp > now + 2:
-            return f"future: stamp {stamp} is ahead of step {now}"
-        if stamp < self.step - self.depth - 2:
-            return f"stale: stamp {stamp} is older than step {self.step} - {self.depth}"
-        return None
+        newest = self.step if self.last_clock is None else max(self.step, self.last_clock)
+        return stamp_problem(msg["step"], newest, self.step, self.depth)
 
     def has(self, key: str, stamp: int) -> bool:
         """Whether the copy of ``key`` stamped ``stamp`` has arrived."""

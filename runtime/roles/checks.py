@@ -99,22 +99,29 @@ def content_check(msg_type: str, cfg) -> Check:
     return check
 
 
-def pool_agent_token(node: Node, key: str, alive: bool, pool: int) -> int | None:
-    """The pool index of a liveliness token ``alive/swarm-agent/<k>`` of the run's pool, or
-    None for any other token. A token whose name is no role (``alive/swarm-agent/x``) or a
-    pool agent the run does not have (``k >= pool``) is counted (``sender``) when it
-    appears, and ignored: a handler never meets an id it cannot use."""
+def role_token(node: Node, key: str, alive: bool,
+               limits: dict[str, int]) -> tuple[str, int | None] | None:
+    """(kind, id) of a liveliness token ``alive/<role>`` (id None for a role without one),
+    or None for a token to ignore: one whose name is no role (``alive/swarm-agent/x``), or
+    whose id is at or beyond its kind's entry of ``limits`` (a robot or pool agent the run
+    does not have) is counted (``sender``) when it appears. A handler never meets an id it
+    cannot use."""
     try:
         kind, number = key_role(node.keys, key, "alive")
     except BadKey as err:
         if alive:
             node.rejections.record(node.name, codec.Rejected("sender", str(err)), key)
         return None
-    if kind != "swarm-agent":
-        return None
-    if number >= pool:
+    if number is not None and kind in limits and number >= limits[kind]:
         if alive:
-            why = f"token of swarm-agent/{number}: the run's pool has {pool} agents"
+            why = f"token of {kind}/{number}: the run has {limits[kind]} ({kind} 0..)"
             node.rejections.record(node.name, codec.Rejected("sender", why), key)
         return None
-    return number
+    return kind, number
+
+
+def pool_agent_token(node: Node, key: str, alive: bool, pool: int) -> int | None:
+    """The pool index of a liveliness token ``alive/swarm-agent/<k>`` of the run's pool, or
+    None for any other token (:func:`role_token`; a bad one is counted)."""
+    token = role_token(node, key, alive, {"swarm-agent": pool})
+    return token[1] if token is not None and token[0] == "swarm-agent" else None

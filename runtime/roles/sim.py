@@ -42,10 +42,11 @@ from swarmrt.agents.roles import initial_plan, plan_beliefs
 from swarmrt.runtime.bus import codec
 from swarmrt.runtime.bus.impairment import EVENTS, LinkStats, geometry_link_state
 from swarmrt.runtime.bus.keys import LINK_CLASSES, BadKey, key_role
-from swarmrt.runtime.bus.node import Message, Node
+from swarmrt.runtime.bus.node import Message, Node, stamp_problem
 from swarmrt.runtime.episode.inproc import obs_message
 from swarmrt.runtime.episode.record import EpisodeRecord
 from swarmrt.runtime.progress import Progress
+from swarmrt.runtime.roles.checks import content_check, role_token
 from swarmrt.runtime.roles.status import STATUS_EVERY, LockstepBoard, progress_figures
 from swarmrt.sim.maps import resolve_env
 from swarmrt.sim.world import IDLE, World
@@ -146,8 +147,6 @@ class Simulator:
     def _subscribe(self) -> None:
         node, k = self.node, self.node.keys
         node.on(k.join(), self._on_join, node.body_bus)
-        from swarmrt.runtime.roles.checks import content_check
-
         node.subscribe(k.all_cmds(), "cmd", content_check("cmd", self.cfg))
         node.subscribe(k.plan(), "plan", content_check("plan", self.cfg))
         node.subscribe_all(k.all_done(), node.mail.handler("done", self._done_check))
@@ -207,19 +206,11 @@ class Simulator:
         """Robots count as alive by their body link; agents by their radio link. A token
         whose name is no role, or a robot or pool agent the run does not have, is ignored
         and counted (``sender``) when it appears."""
-        try:
-            kind, number = key_role(self.node.keys, key, "alive")
-        except BadKey as err:
-            if alive:
-                self.node.rejections.record("sim", codec.Rejected("sender", str(err)), key)
+        token = role_token(self.node, key, alive, {"robot": self.n, "swarm-agent": self.pool})
+        if token is None:
             return
+        kind, number = token
         role = kind if number is None else f"{kind}/{number}"
-        if number is not None and number >= (self.n if kind == "robot" else self.pool):
-            if alive:
-                why = (f"token of {role}: the run has {self.n} robots and a pool of "
-                       f"{self.pool} agents")
-                self.node.rejections.record("sim", codec.Rejected("sender", why), key)
-            return
         if role == "telemetry" and link == "body":
             self.telemetry_alive = alive
             self.telemetry_seen |= alive
@@ -278,15 +269,10 @@ class Simulator:
         what comes early until its first clock), ``stale`` when stamped before ``step - depth
         - 2`` (``step``: the sim's current step, unless given)."""
         mail = self.node.mail
-        stamp = msg["step"]
         newest = max(mail.step, self.clock_step,
                      -1 if mail.last_clock is None else mail.last_clock)
-        if stamp > newest + 2:
-            return f"future: stamp {stamp} is ahead of step {newest}"
-        now = mail.step if step is None else step
-        if stamp < now - mail.depth - 2:
-            return f"stale: stamp {stamp} is older than step {now} - {mail.depth}"
-        return None
+        return stamp_problem(msg["step"], newest, mail.step if step is None else step,
+                             mail.depth)
 
     def _on_stats(self, key: str, payload: bytes) -> None:
         """A role's counters at exit; stored once its key, role, stamp and counters check out
