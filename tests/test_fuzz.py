@@ -35,7 +35,7 @@ from swarmrt.runtime.bus.codec import Rejections
 from swarmrt.runtime.bus.keys import Keys
 from swarmrt.runtime.bus.node import Mailbox
 from swarmrt.runtime.config import from_dict
-from swarmrt.runtime.roles.checks import content_check
+from swarmrt.runtime.roles.checks import CHECKED_TYPES, content_check
 
 N, POOL, SECTORS = 4, 3, 8
 STEPS = 500
@@ -402,6 +402,12 @@ def test_content_check_rejects_each_crafted_id_problem():
         mail.handler(msg_type, content_check(msg_type, CFG))(key, payload)
         assert rejections.count(kind=kind) == 1 and not any(mail.store.values()), \
             (family, key, codec.decode(payload))
+
+
+def test_content_check_knows_every_bus_type_and_refuses_an_unknown_one():
+    assert set(CHECKED_TYPES) == {"obs", "cmd", "report", "swarm_cmd", "swarm_stats", "plan"}
+    with pytest.raises(ValueError, match="no content check for 'telemetry'"):
+        content_check("telemetry", CFG)
 
 
 def test_crafted_garbage_covers_every_kind():

@@ -31,70 +31,92 @@ def _swarm_check(key: str, msg: Message) -> str | None:
     return None
 
 
+class _RunLimits:
+    """What a run has, for :func:`content_check`: its robots, pool, swarms and sectors."""
+
+    def __init__(self, cfg) -> None:
+        self.robots = cfg.run.robots
+        self.pool = cfg.system.swarm_agents + 1
+        # at most this many swarms exist at once (a branch or a new swarm needs fewer; the
+        # first plan's one swarm of every robot exists whatever the pool): the sim's clock
+        # carries a link row per swarm, sized for that many by the config check
+        # (runtime/config.py)
+        self.most_swarms = max(cfg.system.swarm_agents, 1)
+        self.sectors = cfg.swarm.mobility_sectors
+
+    def unknown(self, what: str, values, allow_none: bool = False) -> str | None:
+        """The first id of ``values`` outside the run's robots (-1 allowed if ``allow_none``)."""
+        lo = -1 if allow_none else 0
+        bad = [v for v in values if not lo <= v < self.robots]
+        return (f"sender: unknown robot id {bad[0]} in {what} (the run has {self.robots})"
+                if bad else None)
+
+    def obs(self, msg: Message) -> str | None:
+        return self.unknown("the UWB fix", [msg["uwb"]["target"]] if msg["uwb"] else [])
+
+    def cmd(self, msg: Message) -> str | None:
+        return self.unknown("uwb_target", [msg["uwb_target"]], allow_none=True)
+
+    def report(self, msg: Message) -> str | None:
+        contact = [msg["contact"][0]] if msg["contact"] else []
+        return self.unknown("leader", [msg["leader"]], True) or self.unknown("contact", contact)
+
+    def swarm_cmd(self, msg: Message) -> str | None:
+        problem = self.unknown("leader", [msg["leader"]], True) or \
+            self.unknown("members", msg["members"]) or self.unknown("located", msg["located"])
+        if problem is None and len(msg["positions"]) != 2 * len(msg["located"]):
+            problem = (f"schema: {len(msg['positions'])} coordinates for "
+                       f"{len(msg['located'])} located members")
+        return problem
+
+    def swarm_stats(self, msg: Message) -> str | None:
+        m, sectors = len(msg["members"]), self.sectors
+        problem = self.unknown("leader", [msg["leader"]], True) or \
+            self.unknown("members", msg["members"])
+        if problem is None and not len(msg["sectors"]) == len(msg["scores"]) == m:
+            problem = f"schema: sectors and scores must have one entry per member ({m})"
+        if problem is None and not len(msg["sector_scores"]) == len(msg["open"]) == sectors:
+            problem = f"schema: sector_scores and open must have {sectors} entries"
+        if problem is None and any(not -1 <= x < sectors for x in msg["sectors"]):
+            problem = f"range: a sector outside [-1, {sectors})"
+        return problem
+
+    def plan(self, msg: Message) -> str | None:
+        if len(msg["swarms"]) > self.most_swarms:
+            return (f"range: a plan of {len(msg['swarms'])} swarms; the run has at most "
+                    f"{self.most_swarms} ([system] swarm_agents)")
+        sids = [e["swarm"] for e in msg["swarms"]]
+        if len(set(sids)) != len(sids):
+            return "schema: a swarm listed twice in the plan"
+        for e in msg["swarms"]:
+            problem = self.unknown("a plan's leader", [e["leader"]], True) or \
+                self.unknown("a plan's members", e["members"])
+            if problem is None and not 0 <= e["agent"] < self.pool:
+                problem = f"sender: unknown pool agent {e['agent']} (the pool has {self.pool})"
+            if problem is not None:
+                return problem
+        return None
+
+
+CHECKED_TYPES = ("obs", "cmd", "report", "swarm_cmd", "swarm_stats", "plan")
+"""The message types :func:`content_check` knows (one method of ``_RunLimits`` each)."""
+
+
 def content_check(msg_type: str, cfg) -> Check:
     """The check of a message's ids and lengths against the run (beyond its schema): ids
     of robots the run has, its swarm's own id on a swarm key, lists that belong together
     of equal length, no more swarms in a plan than ``[system] swarm_agents``. A message
     failing it would index past the receiver's arrays (or, a plan, overflow the clock)."""
-    n = cfg.run.robots
-    pool = cfg.system.swarm_agents + 1
-    # at most this many swarms exist at once (a branch or a new swarm needs fewer; the first
-    # plan's one swarm of every robot exists whatever the pool): the sim's clock carries a
-    # link row per swarm, sized for that many by the config check (runtime/config.py)
-    most_swarms = max(cfg.system.swarm_agents, 1)
-    sectors = cfg.swarm.mobility_sectors
-    ids = _robot_id_check(n)
-
-    def robots(what: str, values, allow_none: bool = False) -> str | None:
-        lo = -1 if allow_none else 0
-        bad = [v for v in values if not lo <= v < n]
-        return f"sender: unknown robot id {bad[0]} in {what} (the run has {n})" if bad else None
+    if msg_type not in CHECKED_TYPES:
+        raise ValueError(f"no content check for {msg_type!r} (one of {', '.join(CHECKED_TYPES)})")
+    limits = _RunLimits(cfg)
+    ids = _robot_id_check(limits.robots)
+    by_type = getattr(limits, msg_type)
+    on_swarm_key = msg_type in ("swarm_cmd", "swarm_stats")
 
     def check(key: str, msg: Message) -> str | None:
-        problem = ids(key, msg)
-        if problem is None and msg_type in ("swarm_cmd", "swarm_stats"):
-            problem = _swarm_check(key, msg)
-        if problem is not None:
-            return problem
-        if msg_type == "obs":
-            return robots("the UWB fix", [msg["uwb"]["target"]] if msg["uwb"] else [])
-        if msg_type == "cmd":
-            return robots("uwb_target", [msg["uwb_target"]], allow_none=True)
-        if msg_type == "report":
-            contact = [msg["contact"][0]] if msg["contact"] else []
-            return robots("leader", [msg["leader"]], True) or robots("contact", contact)
-        if msg_type == "swarm_cmd":
-            problem = robots("leader", [msg["leader"]], True) or \
-                robots("members", msg["members"]) or robots("located", msg["located"])
-            if problem is None and len(msg["positions"]) != 2 * len(msg["located"]):
-                problem = (f"schema: {len(msg['positions'])} coordinates for "
-                           f"{len(msg['located'])} located members")
-            return problem
-        if msg_type == "swarm_stats":
-            m = len(msg["members"])
-            problem = robots("leader", [msg["leader"]], True) or robots("members", msg["members"])
-            if problem is None and not len(msg["sectors"]) == len(msg["scores"]) == m:
-                problem = f"schema: sectors and scores must have one entry per member ({m})"
-            if problem is None and not len(msg["sector_scores"]) == len(msg["open"]) == sectors:
-                problem = f"schema: sector_scores and open must have {sectors} entries"
-            if problem is None and any(not -1 <= x < sectors for x in msg["sectors"]):
-                problem = f"range: a sector outside [-1, {sectors})"
-            return problem
-        if msg_type == "plan":
-            if len(msg["swarms"]) > most_swarms:
-                return (f"range: a plan of {len(msg['swarms'])} swarms; the run has at most "
-                        f"{most_swarms} ([system] swarm_agents)")
-            sids = [e["swarm"] for e in msg["swarms"]]
-            if len(set(sids)) != len(sids):
-                return "schema: a swarm listed twice in the plan"
-            for e in msg["swarms"]:
-                problem = robots("a plan's leader", [e["leader"]], True) or \
-                    robots("a plan's members", e["members"])
-                if problem is None and not 0 <= e["agent"] < pool:
-                    problem = f"sender: unknown pool agent {e['agent']} (the pool has {pool})"
-                if problem is not None:
-                    return problem
-        return None
+        return ids(key, msg) or (_swarm_check(key, msg) if on_swarm_key else None) or \
+            by_type(msg)
 
     return check
 
