@@ -286,7 +286,7 @@ def test_a_network_fault_is_recorded_at_the_next_step(sim):
     answer = ask(sim, "cut-radio", {"container": "c1", "robot": 2}, request="n1", topic="net")
     assert answer["accepted"] and answer["from_step"] == 8 and answer["rules"] == []
     assert sim.pending_events == [('net cut-radio {"container": "c1", "robot": 2}',
-                                   "cut-radio")]
+                                   "cut-radio", {"container": "c1", "robot": 2})]
 
 
 def test_a_command_with_a_bad_request_id_is_counted_not_answered(sim):

@@ -33,7 +33,7 @@ import time
 from collections import OrderedDict
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import msgpack
 import numpy as np
@@ -85,6 +85,16 @@ _PER_NETWORK = ("cut", "shaped")
 """States held per network of a container (``--network``, radio by default)."""
 
 
+class PendingEvent(NamedTuple):
+    """A fault event to record at the next clock."""
+
+    detail: str
+    net_action: str | None = None
+    """The ``admin/net`` action (a fault done outside the run), or None for a live fault."""
+    net_args: dict[str, Any] | None = None
+    """That action's arguments (its target), kept for the lockstep's expected issues."""
+
+
 class Simulator:
     """The sim role: world, joins, lockstep barrier, recording and outputs."""
 
@@ -108,8 +118,8 @@ class Simulator:
         self.agents_alive: set[str] = set()
         self.system_alive = False
         self.faults: list[Message] = []
-        self.pending_events: list[tuple[str, str | None]] = []
-        """Fault events to record at the next clock: (detail, the network action or None)."""
+        self.pending_events: list[PendingEvent] = []
+        """Fault events to record at the next clock."""
         self.acks: OrderedDict[str, bytes] = OrderedDict()
         """The answer to each recent operator request id (a repeat is answered alike)."""
         self.ended = False
@@ -137,8 +147,6 @@ class Simulator:
         self.issues: list[dict[str, Any]] = []
         self.net_faults: list[tuple[int, str] | tuple[int, str, dict[str, Any]]] = []
         """Network and container faults recorded (admin/net): (step, action, its args)."""
-        self.pending_net: list[dict[str, Any]] = []
-        """The args of each network fault in ``pending_events``, in order."""
         self.sim_events: list[dict[str, Any]] = []
         self.wait_lost = LinkStats()
         self.telemetry_sent = np.zeros(self.grid.rows * self.grid.cols, dtype=bool)
@@ -324,9 +332,9 @@ class Simulator:
                                      "changed")
         elif net:
             from_step, reason = self.clock_step + 1, ""
-            self.pending_events.append(
-                (f"net {action} {json.dumps(msg['args'], sort_keys=True)}", action))
-            self.pending_net.append(dict(msg["args"]))
+            self.pending_events.append(PendingEvent(
+                f"net {action} {json.dumps(msg['args'], sort_keys=True)}", action,
+                dict(msg["args"])))
         elif action == "show":
             from_step, reason = -1, ""
         else:
@@ -363,7 +371,7 @@ class Simulator:
             return -1, str(err)
         self.faults.append(fault)
         self.pending_events.append(
-            (f"{action} {json.dumps(args, sort_keys=True)} from step {step}", None))
+            PendingEvent(f"{action} {json.dumps(args, sort_keys=True)} from step {step}"))
         return step, ""
 
     def _rules(self) -> list[dict[str, Any]]:
@@ -600,10 +608,9 @@ class Simulator:
         for rid in alive:
             self.node.publish(self.node.keys.obs(rid), "obs", obs_message(obs, 0, rid, t))
         events, self.pending_events = self.pending_events, []
-        for detail, net in events:
+        for detail, net, args in events:
             if net is not None:  # a network fault: done now, outside the run
-                args = self.pending_net.pop(0) if self.pending_net else {}
-                self.net_faults.append((t, net, args))
+                self.net_faults.append((t, net, args or {}))
                 detail = f"{detail} at step {t}"
             self._event("fault", -1, detail[:256])
         # a fault accepted from here on is in a later clock (see _apply_fault); commands are
