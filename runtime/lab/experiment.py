@@ -327,29 +327,37 @@ def report_progress(ident: int, world_steps: int) -> None:
         _progress_queue.put((ident, world_steps))
 
 
-def run_task(task: Task, progress: Callable[[int, int], None] | None = None) -> list[str]:
-    """Run one task and write each run's files; returns the run file stems.
-
-    ``progress(task id, world-steps done)`` is called every few steps.
-    """
+def step_batch(ident: int, config: dict[str, Any], env: str, seeds: list[int], steps: int,
+               progress: Callable[[int, int], None] | None = None):
+    """Step the episodes of ``seeds`` together in one batched runner for ``steps`` steps;
+    returns (runner, records, wall seconds). ``progress(ident, world-steps done)`` (default:
+    the pool's queue, if any) is called every 50 steps."""
     from swarmrt.runtime.episode.baselines import batched_runner
 
-    report = progress or (report_progress if _progress_queue is not None else None)
-    cfg = from_dict(task.config)
-    grid = resolve_env(task.env)
-    width = len(task.seeds)
+    report = progress or report_progress
+    width = len(seeds)
 
     def on_step(t: int, world, rec, links) -> None:
-        if report is not None and (t % 50 == 0 or t == task.steps):
-            report(task.ident, t * width)
+        if t % 50 == 0 or t == steps:
+            report(ident, t * width)
 
     started = time.perf_counter()
     # record=True for every world: EpisodeRecord.result() derives final_swarms from the
     # recorded swarm ids, so a run must not depend on whether it shared a batch with the
     # first episode (whose trajectory is kept)
-    runner = batched_runner(cfg, grid, list(task.seeds), record=True, on_step=on_step)
-    records = runner.run(task.steps)
-    wall = time.perf_counter() - started
+    runner = batched_runner(from_dict(config), resolve_env(env), seeds, record=True,
+                            on_step=on_step)
+    records = runner.run(steps)
+    return runner, records, time.perf_counter() - started
+
+
+def run_task(task: Task, progress: Callable[[int, int], None] | None = None) -> list[str]:
+    """Run one task and write each run's files; returns the run file stems.
+
+    ``progress(task id, world-steps done)`` is called every few steps.
+    """
+    runner, records, wall = step_batch(task.ident, task.config, task.env, list(task.seeds),
+                                       task.steps, progress)
     runs_dir = Path(task.runs_dir)
     stems = []
     for w, (rec, seed, episode) in enumerate(zip(records, task.seeds, task.episodes,
@@ -364,7 +372,7 @@ def run_task(task: Task, progress: Callable[[int, int], None] | None = None) -> 
                "explored": [int(c) for c in rec.explored],
                "events": [{"step": int(e["step"]), "kind": e["kind"], "swarm": e.get("swarm")}
                           for e in rec.events],
-               "batch": {"size": width, "wall_seconds": round(wall, 3)}}
+               "batch": {"size": len(task.seeds), "wall_seconds": round(wall, 3)}}
         write_atomic(runs_dir / f"{stem}.json", json.dumps(doc) + "\n")
         stems.append(stem)
     return stems
@@ -410,7 +418,13 @@ def _finished(path: Path, expected_hash: str, out: Path, pair: str) -> bool:
     return True
 
 
-def _split(seeds: list[tuple[int, int]], batch: int) -> list[list[tuple[int, int]]]:
+def batch_size(pending: int, workers: int, most: int) -> int:
+    """Episodes per task: at most ``most``, and few enough that ``workers`` share the
+    ``pending`` runs."""
+    return max(1, min(most, math.ceil(pending / max(workers, 1)))) if pending else most
+
+
+def split_runs(seeds: list[tuple[int, int]], batch: int) -> list[list[tuple[int, int]]]:
     """Split into the fewest chunks of at most ``batch``, of nearly equal sizes."""
     if not seeds:
         return []
@@ -445,12 +459,11 @@ def plan_tasks(exp: Experiment, workers: int) -> tuple[list[Task], int]:
                 done += 1
             else:
                 todo[(env, method)].append((k, seed))
-    pending = sum(len(v) for v in todo.values())
-    batch = max(1, min(exp.batch, math.ceil(pending / workers))) if pending else exp.batch
+    batch = batch_size(sum(len(v) for v in todo.values()), workers, exp.batch)
     tasks = []
     for env, method, cfg, h in pairs:
         cfg_dict = cfg.to_dict()
-        for chunk in _split(todo[(env, method)], batch):
+        for chunk in split_runs(todo[(env, method)], batch):
             seeds = tuple(s for _, s in chunk)
             tasks.append(Task(len(tasks), env, method, cfg_dict, h, seeds,
                               tuple(k for k, _ in chunk), exp.steps,

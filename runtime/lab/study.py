@@ -67,11 +67,13 @@ from swarmrt.runtime.lab.experiment import (
     RunProgress,
     _execute,
     _finished,
+    batch_size,
     config_hash,
     env_slug,
     hashed_config,
-    report_progress,
     run_slug,
+    split_runs,
+    step_batch,
 )
 from swarmrt.sim.maps import MapError, resolve_env
 
@@ -484,19 +486,8 @@ class StudyTask:
 def run_study_task(task: StudyTask, progress: Callable[[int, int], None] | None = None
                    ) -> list[str]:
     """Run one task; write each run's file; returns the run file stems."""
-    from swarmrt.runtime.episode.baselines import batched_runner
-
-    report = progress or report_progress
-    cfg = from_dict(task.config)
-    width = len(task.seeds)
-
-    def on_step(t: int, world, rec, links) -> None:
-        if t % 50 == 0 or t == task.steps:
-            report(task.ident, t * width)
-
-    runner = batched_runner(cfg, resolve_env(task.cell.env), list(task.seeds),
-                            record=True, on_step=on_step)
-    records = runner.run(task.steps)
+    _, records, _ = step_batch(task.ident, task.config, task.cell.env, list(task.seeds),
+                               task.steps, progress)
     stems = []
     for rec, episode in zip(records, task.episodes, strict=True):
         stem = run_slug(task.cell.env, task.cell.method, rec.seed)
@@ -599,14 +590,12 @@ def plan_study(study: Study, workers: int) -> tuple[list[StudyTask], int]:
                 pending.append((k, seed))
         if pending:
             todo.append((cell, cfg, h, pending))
-    total = sum(len(p) for *_, p in todo)
-    batch = max(1, min(study.batch, math.ceil(total / max(workers, 1)))) if total else 1
+    batch = batch_size(sum(len(p) for *_, p in todo), workers, study.batch)
     windows = study.windows()
     tasks = []
     for cell, cfg, h, pending in todo:
         runs_dir = str(study.out / "runs" / cell.condition.slug)
-        for i in range(0, len(pending), batch):
-            chunk = pending[i:i + batch]
+        for chunk in split_runs(pending, batch):
             tasks.append(StudyTask(len(tasks), cell.label, cell, cfg.to_dict(), h,
                                    tuple(s for _, s in chunk), tuple(k for k, _ in chunk),
                                    study.steps, windows, runs_dir))
