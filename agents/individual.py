@@ -106,6 +106,76 @@ class RobotState(NamedTuple):
                           np.full(m, -1, np.int64), np.full(m, -1, np.int64))
 
 
+class RobotSenses(NamedTuple):
+    """One step's own sensing of each robot slot, as :func:`robot_step` takes it."""
+
+    ir: np.ndarray
+    """IR range ahead (m; NaN: nothing in range)."""
+    collided: np.ndarray
+    uwb_target: np.ndarray
+    """Robot it ranged to (NO_TARGET: none)."""
+    uwb_range: np.ndarray
+    """Range to it (m; NaN: no reading)."""
+    uwb_bearing: np.ndarray
+    """Its bearing in the robot's frame (rad)."""
+    uwb_rel_heading: np.ndarray
+    """Its heading relative to the robot's (rad)."""
+    alive: np.ndarray
+
+
+class RobotHeard(NamedTuple):
+    """What each robot slot heard over the radio, as :func:`robot_step` takes it."""
+
+    swarm: np.ndarray
+    """The swarm it believes it is in (-1: none); reported, not used by the kernel."""
+    role: np.ndarray
+    leader: np.ndarray
+    size: np.ndarray
+    """The number of members of that swarm in its plan (0: none)."""
+    radio_age: np.ndarray
+    """Steps since the newest plan or swarm command it holds was stamped."""
+    heading: np.ndarray
+    """Its swarm command: heading, leg length and the leader report it answers."""
+    leg: np.ndarray
+    answers: np.ndarray
+    cmd_age: np.ndarray
+    """Steps since that command was stamped (-1: none)."""
+    nbr_ptr: np.ndarray
+    """CSR per slot: its swarm-mates' leader-frame positions from the broadcast."""
+    nbr_xy: np.ndarray
+    contact_ptr: np.ndarray
+    """CSR per slot: the leaders it ranges to for contacts."""
+    contact_ids: np.ndarray
+
+
+class RobotDecision(NamedTuple):
+    """What :func:`robot_step` writes for each robot slot: its command and its report."""
+
+    kind: np.ndarray
+    """Command: IDLE, ROTATE or DRIVE."""
+    value: np.ndarray
+    """Command amount (rad or m)."""
+    target: np.ndarray
+    """Robot to range to next (NO_TARGET: none)."""
+    mode: np.ndarray
+    """Report: the role it acted in."""
+    ready: np.ndarray
+    """Report: a leader waiting for a heading."""
+    q: np.ndarray
+    """Report: leader-frame position (NaN: no fix)."""
+    phi: np.ndarray
+    """Report: heading relative to the leader (NaN: no fix)."""
+    contact: np.ndarray
+    """Report: (leader id, range) for the system agent; (NO_TARGET, NaN): none."""
+
+    @staticmethod
+    def empty(m: int) -> RobotDecision:
+        """Output arrays for ``m`` robots (every one is written by :func:`robot_step`)."""
+        return RobotDecision(np.empty(m, np.int64), np.empty(m), np.empty(m, np.int64),
+                             np.empty(m, np.int64), np.empty(m, bool), np.empty((m, 2)),
+                             np.empty(m), np.empty((m, 2)))
+
+
 @njit(cache=True)
 def cohesion_radius(n, pdc_radius, factor):
     """R_c(n) = factor * pdc_radius * sqrt(n): the radius of the disc a swarm of n keeps.
@@ -341,18 +411,17 @@ def _cycle(ptr, ids, i, t, exclude):
 
 
 @njit(cache=True)
-def robot_step(t, seeds, rids, ir, collided, uwb_target, uwb_range, uwb_bearing,
-               uwb_rel_heading, alive, role, leader, swarm_size, radio_age, decision_heading,
-               decision_leg, decision_answers, cmd_age, nbr_ptr, nbr_xy, contact_ptr, contact_ids,
-               state, lim, out_kind, out_value, out_target, rep_mode, rep_ready, rep_q,
-               rep_phi, rep_contact):
+def robot_step(t, seeds, rids, senses, heard, state, lim, out):
     """Decide every robot's command of step t and fill its report (see module docstring).
 
-    Arrays are indexed by robot slot i (length M); ``nbr_*`` and ``contact_*`` are CSR lists
-    per slot (neighbours' leader-frame positions; leaders to range to for contacts).
-    ``swarm_size`` is the number of members of the robot's swarm in its plan;
-    ``radio_age`` / ``cmd_age`` are the steps since the plan / swarm command were stamped.
+    Arrays are indexed by robot slot i (length M): ``senses`` is each robot's own sensing
+    (:class:`RobotSenses`), ``heard`` what it heard over the radio (:class:`RobotHeard`),
+    ``out`` receives its command and report (:class:`RobotDecision`); ``state`` carries over.
     """
+    ir, collided, uwb_target, uwb_range, uwb_bearing, uwb_rel_heading, alive = senses
+    (_, role, leader, swarm_size, radio_age, decision_heading, decision_leg, decision_answers,
+     cmd_age, nbr_ptr, nbr_xy, contact_ptr, contact_ids) = heard
+    out_kind, out_value, out_target, rep_mode, rep_ready, rep_q, rep_phi, rep_contact = out
     for i in range(rids.shape[0]):
         seed, rid = np.uint64(seeds[i]), np.uint64(rids[i])
         out_kind[i], out_value[i], out_target[i] = IDLE, 0.0, NO_TARGET

@@ -22,7 +22,16 @@ from swarmrt.agents.features import (
     swarm_features,
     system_features,
 )
-from swarmrt.agents.individual import ALONE, FOLLOWER, LEADER, RobotState, robot_step
+from swarmrt.agents.individual import (
+    ALONE,
+    FOLLOWER,
+    LEADER,
+    RobotDecision,
+    RobotHeard,
+    RobotSenses,
+    RobotState,
+    robot_step,
+)
 from swarmrt.agents.kernel_params import robot_limits, swarm_limits, vfh_defaults
 from swarmrt.agents.lists import csr, neighbour_lists
 from swarmrt.agents.policy import policy_for, swarm_decision, system_choice, system_decision
@@ -96,16 +105,15 @@ class RobotRole:
         nbr_ptr, nbr_xy = neighbour_lists(self.rid, row, bptr, bids, bxy)
         leaders = np.array([e["leader"] for e in plan["swarms"]], dtype=np.int64)
         cptr, cids = csr([leaders])
-        kind, value, target = np.empty(1, np.int64), np.empty(1), np.empty(1, np.int64)
-        mode, ready = np.empty(1, np.int64), np.empty(1, bool)
-        q, phi, contact = np.empty((1, 2)), np.empty(1), np.empty((1, 2))
-        robot_step(t, self.seed, self.rid, arr["ir"], arr["collided"], arr["uwb_target"],
-                   arr["uwb_range"], arr["uwb_bearing"], arr["uwb_rel_heading"], arr["alive"],
-                   np.array([role]), np.array([leader]), np.array([size], dtype=np.int64),
-                   np.array([t - max(plan["step"], swarm_cmd["step"] if has_cmd else -1)],
-                            dtype=np.int64), heading, leg, answers,
-                   cmd_age, nbr_ptr, nbr_xy, cptr, cids, self.state, self.lim, kind, value,
-                   target, mode, ready, q, phi, contact)
+        senses = RobotSenses(arr["ir"], arr["collided"], arr["uwb_target"], arr["uwb_range"],
+                             arr["uwb_bearing"], arr["uwb_rel_heading"], arr["alive"])
+        age = t - max(plan["step"], swarm_cmd["step"] if has_cmd else -1)
+        heard = RobotHeard(np.array([swarm]), np.array([role]), np.array([leader]),
+                           np.array([size], dtype=np.int64), np.array([age], dtype=np.int64),
+                           heading, leg, answers, cmd_age, nbr_ptr, nbr_xy, cptr, cids)
+        out = RobotDecision.empty(1)
+        robot_step(t, self.seed, self.rid, senses, heard, self.state, self.lim, out)
+        kind, value, target, mode, ready, q, phi, contact = out
         cmd = {"step": t, "robot": self.robot, "kind": int(kind[0]), "value": float(value[0]),
                "uwb_target": int(target[0])}
         report = {

@@ -19,6 +19,9 @@ from swarmrt.agents.individual import (
     ALONE,
     FOLLOWER,
     LEADER,
+    RobotDecision,
+    RobotHeard,
+    RobotSenses,
     RobotState,
     cohesion_energy,
     cohesion_radius,
@@ -82,28 +85,26 @@ class Robots:
         xy = np.concatenate([np.delete(self.xy, i, axis=0) for i in range(self.m)])
         return ptr, xy.reshape(-1, 2)
 
-    def step(self, t: int) -> dict:
+    def step(self, t: int) -> RobotDecision:
         """One robot_step, then integrate its commands; returns outputs and reports."""
         m = self.m
-        out = dict(kind=np.empty(m, np.int64), value=np.empty(m), target=np.empty(m, np.int64),
-                   mode=np.empty(m, np.int64), ready=np.empty(m, bool), q=np.empty((m, 2)),
-                   phi=np.empty(m), contact=np.empty((m, 2)))
         target, rng, bearing, rel = self.observe()
         if self.role[0] == ALONE:
             target[:] = NO_TARGET
             rng[:] = np.nan
         ptr, xy = self.lists()
-        robot_step(t, self.seeds, self.rids, self.ir, self.collided, target, rng, bearing, rel,
-                   np.ones(m, bool), self.role, self.leader, np.full(m, self.size), self.radio_age,
-                   self.cmd["heading"], self.cmd["leg"], self.cmd["answers"], self.cmd["age"],
-                   ptr, xy, np.zeros(m + 1, np.int64), np.zeros(0, np.int64), self.state,
-                   self.lim, out["kind"], out["value"], out["target"], out["mode"],
-                   out["ready"], out["q"], out["phi"], out["contact"])
+        senses = RobotSenses(self.ir, self.collided, target, rng, bearing, rel, np.ones(m, bool))
+        heard = RobotHeard(np.zeros(m, np.int64), self.role, self.leader, np.full(m, self.size),
+                           self.radio_age, self.cmd["heading"], self.cmd["leg"],
+                           self.cmd["answers"], self.cmd["age"], ptr, xy,
+                           np.zeros(m + 1, np.int64), np.zeros(0, np.int64))
+        out = RobotDecision.empty(m)
+        robot_step(t, self.seeds, self.rids, senses, heard, self.state, self.lim, out)
         for i in range(m):
-            if out["kind"][i] == ROTATE:
-                self.th[i] = wrap(self.th[i] + out["value"][i])
-            elif out["kind"][i] == DRIVE:
-                self.xy[i] += out["value"][i] * np.array([math.cos(self.th[i]),
+            if out.kind[i] == ROTATE:
+                self.th[i] = wrap(self.th[i] + out.value[i])
+            elif out.kind[i] == DRIVE:
+                self.xy[i] += out.value[i] * np.array([math.cos(self.th[i]),
                                                          math.sin(self.th[i])])
         return out
 
@@ -199,10 +200,10 @@ def test_report_is_the_true_leader_frame_position():
     bots = Robots(xy, heading=rng.uniform(-math.pi, math.pi, 6))
     before, th = bots.xy.copy(), bots.th.copy()
     out = bots.step(0)
-    assert np.allclose(out["q"], before)
-    assert np.allclose(out["phi"], -th)
-    assert out["mode"].tolist() == [FOLLOWER] * 6
-    assert out["target"].tolist() == [0] * 6  # followers range to their leader
+    assert np.allclose(out.q, before)
+    assert np.allclose(out.phi, -th)
+    assert out.mode.tolist() == [FOLLOWER] * 6
+    assert out.target.tolist() == [0] * 6  # followers range to their leader
 
 
 def test_pdc_spreads_a_crowded_cluster_and_keeps_it_around_the_leader():
@@ -242,8 +243,8 @@ def test_follower_beyond_the_cohesion_radius_heads_back(seed):
     turned = 0.0
     for t in range(20):
         out = bots.step(t)
-        if out["kind"][0] == ROTATE:
-            turned += abs(out["value"][0])
+        if out.kind[0] == ROTATE:
+            turned += abs(out.value[0])
         if bots.state.plan_turn[0] == 0 and bots.state.plan_drive[0] == 0:
             break  # the move back is done
     move = bots.xy[0] - np.array(start)
@@ -367,12 +368,12 @@ def test_a_leader_waits_for_a_member_in_its_way_then_gives_up():
     bots.step(0)
     bots.cmd.update(heading=np.array([0.0]), leg=np.array([0.2]), answers=np.array([0]),
                     age=np.array([1]))
-    assert bots.step(1)["kind"][0] == DRIVE
+    assert bots.step(1).kind[0] == DRIVE
     bots.cmd.update(answers=np.array([-1]))
     member = np.array([[0.12, 0.01]])  # a swarm-mate just ahead (broadcast position)
     bots.lists = lambda: (np.array([0, 1]), member)
     bots.ir[0] = 0.02  # below stop_distance
-    kinds = [int(bots.step(t)["kind"][0]) for t in range(2, 3 + LIM.yield_wait)]
+    kinds = [int(bots.step(t).kind[0]) for t in range(2, 3 + LIM.yield_wait)]
     assert kinds[:LIM.yield_wait] == [IDLE] * LIM.yield_wait
     assert bots.state.plan_drive[0] == 0.0  # after yield_wait steps the leg is given up
     assert member_ahead(member, 0, 1, LIM)
@@ -388,7 +389,7 @@ def test_a_leader_turns_away_from_a_member_ahead_without_waiting_for_it():
     bots.step(0)
     bots.cmd.update(heading=np.array([math.pi / 2]), leg=np.array([0.2]), answers=np.array([0]),
                     age=np.array([1]))
-    kinds = [int(bots.step(t)["kind"][0]) for t in range(1, 3)]
+    kinds = [int(bots.step(t).kind[0]) for t in range(1, 3)]
     assert kinds == [ROTATE, ROTATE]
     assert bots.state.waited[0] == 0 and bots.state.plan_turn[0] == 0.0
 
@@ -401,7 +402,7 @@ def test_a_leader_stops_at_once_at_a_wall():
     bots.step(1)
     bots.cmd.update(answers=np.array([-1]))
     bots.ir[0] = 0.02  # nobody known there: a wall
-    assert bots.step(2)["kind"][0] == IDLE
+    assert bots.step(2).kind[0] == IDLE
     assert bots.state.plan_drive[0] == 0.0
     assert not member_ahead(np.array([[0.6, 0.0], [0.1, 0.4]]), 0, 2, LIM)
 
@@ -424,9 +425,9 @@ def test_follower_without_uwb_waits_then_explores_alone():
     modes, kinds = [], []
     for t in range(1, LIM.uwb_patience + 3):
         out = bots.step(t)
-        modes.append(out["mode"][0])
-        kinds.append(out["kind"][0])
-        assert np.isnan(out["q"][0, 0])  # no fix: no position reported
+        modes.append(out.mode[0])
+        kinds.append(out.kind[0])
+        assert np.isnan(out.q[0, 0])  # no fix: no position reported
     assert modes[:LIM.uwb_patience] == [FOLLOWER] * LIM.uwb_patience
     assert modes[-1] == ALONE
     assert kinds[-1] != IDLE  # alone, it starts a random-walk leg at once
@@ -435,9 +436,9 @@ def test_follower_without_uwb_waits_then_explores_alone():
 def test_robot_without_a_recent_plan_explores_alone():
     bots = Robots([(0.3, 0.0)])
     bots.radio_age[:] = LIM.radio_patience
-    assert bots.step(0)["mode"][0] == FOLLOWER
+    assert bots.step(0).mode[0] == FOLLOWER
     bots.radio_age[:] = LIM.radio_patience + 1
-    assert bots.step(1)["mode"][0] == ALONE
+    assert bots.step(1).mode[0] == ALONE
 
 
 # -- alone: random walk ------------------------------------------------------------------------
@@ -463,10 +464,10 @@ def test_alone_robot_random_walks_in_straight_legs():
     kinds, values = [[] for _ in range(3)], [[] for _ in range(3)]
     for t in range(1500):
         out = bots.step(t)
-        assert out["mode"].tolist() == [ALONE] * 3
+        assert out.mode.tolist() == [ALONE] * 3
         for i in range(3):
-            kinds[i].append(int(out["kind"][i]))
-            values[i].append(float(out["value"][i]))
+            kinds[i].append(int(out.kind[i]))
+            values[i].append(float(out.value[i]))
     all_legs = [leg for i in range(3) for leg in legs(kinds[i], values[i])[:-1]]
     assert len(all_legs) > 100
     turns = np.array([leg[0] for leg in all_legs])
@@ -487,9 +488,9 @@ def test_alone_robot_never_drives_forward_into_a_near_obstacle():
     for t in range(800):
         bots.ir[0] = rng.choice([np.nan, 0.01, 0.03, 0.1])
         out = bots.step(t)
-        if out["kind"][0] == DRIVE:
+        if out.kind[0] == DRIVE:
             assert not bots.ir[0] < LIM.stop_distance
-        drove_near += out["kind"][0] == DRIVE and bots.ir[0] == 0.1
+        drove_near += out.kind[0] == DRIVE and bots.ir[0] == 0.1
     assert drove_near > 0  # an obstacle beyond stop_distance does not stop it
 
 
@@ -497,11 +498,11 @@ def test_collision_ends_the_current_drive():
     bots = Robots([(0.0, 0.0)], role=ALONE, seed=5)
     for t in range(40):
         out = bots.step(t)
-        if out["kind"][0] == DRIVE and bots.state.plan_drive[0] > 0:
+        if out.kind[0] == DRIVE and bots.state.plan_drive[0] > 0:
             break
     bots.collided[0] = True
     out = bots.step(t + 1)
-    assert out["kind"][0] != DRIVE  # the blocked leg is dropped, a new one starts turning
+    assert out.kind[0] != DRIVE  # the blocked leg is dropped, a new one starts turning
 
 
 # -- leaders -----------------------------------------------------------------------------------
@@ -516,17 +517,17 @@ def leader_bot() -> Robots:
 def test_leader_reports_ready_and_executes_the_heading_of_its_swarm_agent():
     bots = leader_bot()
     out = bots.step(0)
-    assert out["ready"][0] and out["kind"][0] == IDLE
-    assert out["q"][0].tolist() == [0.0, 0.0] and out["phi"][0] == 0.0
+    assert out.ready[0] and out.kind[0] == IDLE
+    assert out.q[0].tolist() == [0.0, 0.0] and out.phi[0] == 0.0
     heading, leg = -2.0, 0.17
     bots.cmd.update(heading=np.array([heading]), leg=np.array([leg]),
                     answers=np.array([0]), age=np.array([1]))
     kinds, values, ready = [], [], []
     for t in range(1, 20):
         out = bots.step(t)
-        kinds.append(int(out["kind"][0]))
-        values.append(float(out["value"][0]))
-        ready.append(bool(out["ready"][0]))
+        kinds.append(int(out.kind[0]))
+        values.append(float(out.value[0]))
+        ready.append(bool(out.ready[0]))
         bots.cmd["answers"][:] = -1  # a later command answers nothing
     n_rot = math.ceil(abs(heading) / LIM.max_turn - 1e-9)
     n_drive = math.ceil(leg / LIM.max_drive - 1e-9)
@@ -547,14 +548,14 @@ def test_leader_ignores_an_answer_to_an_older_ready_and_holds_on_leg_zero():
                     age=np.array([1]))
     for t in range(1, 6):  # leg 0: hold, stay ready, do not move
         out = bots.step(t)
-        assert out["kind"][0] == IDLE and out["ready"][0]
+        assert out.kind[0] == IDLE and out.ready[0]
     bots.cmd.update(leg=np.array([0.2]), answers=np.array([-1]))
-    assert bots.step(6)["kind"][0] == IDLE  # no decision in this command
+    assert bots.step(6).kind[0] == IDLE  # no decision in this command
 
 
 def test_leader_without_swarm_agent_walks_on_its_own_after_patience():
     bots = leader_bot()
-    kinds = [int(bots.step(t)["kind"][0]) for t in range(LIM.leader_patience + 3)]
+    kinds = [int(bots.step(t).kind[0]) for t in range(LIM.leader_patience + 3)]
     first = next(i for i, k in enumerate(kinds) if k != IDLE)
     assert first == LIM.leader_patience + 1
 
@@ -579,7 +580,7 @@ def test_one_motion_per_step_and_drive_only_after_the_turn(seed, role, coords):
                         answers=np.full(4, t - 1), age=np.ones(4, np.int64))
         out = bots.step(t)
         for i in range(4):
-            k, v = out["kind"][i], out["value"][i]
+            k, v = out.kind[i], out.value[i]
             assert k in (DRIVE, ROTATE, IDLE)
             if k == IDLE:
                 assert v == 0.0

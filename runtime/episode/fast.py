@@ -32,7 +32,16 @@ from swarmrt.agents.features import (
     swarm_features,
     system_features,
 )
-from swarmrt.agents.individual import ALONE, FOLLOWER, LEADER, RobotState, robot_step
+from swarmrt.agents.individual import (
+    ALONE,
+    FOLLOWER,
+    LEADER,
+    RobotDecision,
+    RobotHeard,
+    RobotSenses,
+    RobotState,
+    robot_step,
+)
 from swarmrt.agents.kernel_params import robot_limits, swarm_limits, vfh_defaults
 from swarmrt.agents.lists import csr, neighbour_lists
 from swarmrt.agents.policy import (
@@ -45,7 +54,7 @@ from swarmrt.agents.policy import (
 from swarmrt.agents.swarm import SwarmMemory, swarm_step
 from swarmrt.agents.system import Contacts, SwarmStats, SystemAgent
 from swarmrt.runtime.config import RunConfig
-from swarmrt.runtime.episode.radio import KEY, FastRadio, ReportStore, RobotInputs
+from swarmrt.runtime.episode.radio import KEY, FastRadio, ReportStore
 from swarmrt.runtime.episode.record import EpisodeRecord
 from swarmrt.sim.maps import GridMap
 from swarmrt.sim.world import World
@@ -304,7 +313,7 @@ class FastRunner:
             links = {} if self.radio is None else self.radio.links_of(0)
             self.on_step(self.t, self.world, self.records[0], links)
 
-    def _clean_robot_inputs(self, t: int) -> RobotInputs:
+    def _clean_robot_inputs(self, t: int) -> RobotHeard:
         """What every robot heard without impairment: the plan and swarm commands of t-1."""
         out = self.outputs
         row = self._robot_rows()
@@ -319,11 +328,11 @@ class FastRunner:
             heading, leg, answers = np.zeros(m), np.zeros(m), np.full(m, -1)
         nbr_ptr, nbr_xy = neighbour_lists(self.rids, row, out.broadcast_ptr, out.broadcast_ids,
                                           out.broadcast_xy)
-        return RobotInputs(self.belief_swarm, self.belief_role, self.belief_leader,
-                           self.belief_size, np.full(m, t - self.plan_stamp, np.int64),
-                           heading, leg, answers,
-                           np.where(has, 1, -1), nbr_ptr, nbr_xy, self.contact_ptr,
-                           self.contact_ids)
+        return RobotHeard(self.belief_swarm, self.belief_role, self.belief_leader,
+                          self.belief_size, np.full(m, t - self.plan_stamp, np.int64),
+                          heading, leg, answers,
+                          np.where(has, 1, -1), nbr_ptr, nbr_xy, self.contact_ptr,
+                          self.contact_ids)
 
     def _robots(self, t: int):
         obs = self.world.last_obs
@@ -334,13 +343,12 @@ class FastRunner:
         kind, value, target = np.empty(m, np.int64), np.empty(m), np.empty(m, np.int64)
         rep = self._spare
         rep.stamp[:] = np.where(alive, t, self.reports.stamp)
-        robot_step(t, self.robot_seeds, self.rids, obs.ir.ravel(), obs.collided.ravel(),
-                   obs.uwb_target.ravel(), obs.uwb_range.ravel(), obs.uwb_bearing.ravel(),
-                   obs.uwb_rel_heading.ravel(), alive, heard.role, heard.leader, heard.size,
-                   heard.radio_age, heard.heading, heard.leg, heard.answers, heard.cmd_age,
-                   heard.nbr_ptr, heard.nbr_xy, heard.contact_ptr, heard.contact_ids,
-                   self.state, self.rlim, kind, value, target, rep.mode, rep.ready, rep.q,
-                   rep.phi, rep.contact)
+        senses = RobotSenses(obs.ir.ravel(), obs.collided.ravel(), obs.uwb_target.ravel(),
+                             obs.uwb_range.ravel(), obs.uwb_bearing.ravel(),
+                             obs.uwb_rel_heading.ravel(), alive)
+        robot_step(t, self.robot_seeds, self.rids, senses, heard, self.state, self.rlim,
+                   RobotDecision(kind, value, target, rep.mode, rep.ready, rep.q, rep.phi,
+                                 rep.contact))
         rep.swarm[:] = heard.swarm
         rep.leader[:] = heard.leader
         rep.ir[:] = obs.ir.ravel()

@@ -37,7 +37,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from swarmrt.agents.individual import ALONE, FOLLOWER, LEADER
+from swarmrt.agents.individual import ALONE, FOLLOWER, LEADER, RobotHeard
 from swarmrt.agents.lists import neighbour_lists
 from swarmrt.runtime.bus.impairment import (
     NEVER,
@@ -286,25 +286,6 @@ def copy_of(reports):
 # ------------------------------------------------------------------------------------ the radio
 
 
-class RobotInputs(NamedTuple):
-    """What each robot slot heard, as the individual level's kernel takes it."""
-
-    swarm: np.ndarray
-    role: np.ndarray
-    leader: np.ndarray
-    size: np.ndarray
-    """The size of the swarm each robot believes it is in (0: none)."""
-    radio_age: np.ndarray
-    heading: np.ndarray
-    leg: np.ndarray
-    answers: np.ndarray
-    cmd_age: np.ndarray
-    nbr_ptr: np.ndarray
-    nbr_xy: np.ndarray
-    contact_ptr: np.ndarray
-    contact_ids: np.ndarray
-
-
 class HeldStats(NamedTuple):
     """The statistics copy a system agent holds for one swarm: its stamp, and the row of
     the swarm agents' outputs of that stamp."""
@@ -495,7 +476,7 @@ class FastRadio:
                 self.geo.place[slot, w, sid] = self.n if place < 0 else place
         self.geo.tag[slot] = t
 
-    def robots(self, t: int, alive: np.ndarray, empty) -> RobotInputs:
+    def robots(self, t: int, alive: np.ndarray, empty) -> RobotHeard:
         """Scan every alive robot's views of the plan and of its swarm's command; what each
         robot holds (``empty``: swarm outputs with no row, for a step nobody heard any)."""
         n = self.n
@@ -529,7 +510,7 @@ class FastRadio:
                                   contact_ptr, contact_ids, empty)
 
     def _robot_inputs(self, t, swarm, role, leader, size, plan_stamp, cmd_stamp, contact_ptr,
-                      contact_ids, empty) -> RobotInputs:
+                      contact_ids, empty) -> RobotHeard:
         n, m = self.n, self.w * self.n
         heading, leg = np.zeros(m), np.zeros(m)
         answers, row = np.full(m, -1, np.int64), np.full(m, -1, np.int64)
@@ -557,8 +538,8 @@ class FastRadio:
                                            empty.broadcast_xy)
         nbr_ptr, nbr_xy = neighbour_lists(np.tile(np.arange(n, dtype=np.int64), self.w), row,
                                           slot_ptr, slot_ids, slot_xy)
-        return RobotInputs(swarm, role, leader, size, radio_age, heading, leg, answers,
-                           cmd_age, nbr_ptr, nbr_xy, contact_ptr, contact_ids)
+        return RobotHeard(swarm, role, leader, size, radio_age, heading, leg, answers,
+                          cmd_age, nbr_ptr, nbr_xy, contact_ptr, contact_ids)
 
     def agents(self, t: int, plans: list[list[dict]], hosted: list[dict[int, int]]
                ) -> list[list[dict]]:
