@@ -35,7 +35,7 @@ from swarmrt.agents.individual import (
 from swarmrt.agents.kernel_params import robot_limits, swarm_limits, vfh_defaults
 from swarmrt.agents.lists import csr, neighbour_lists
 from swarmrt.agents.policy import policy_for, swarm_decision, system_choice, system_decision
-from swarmrt.agents.swarm import SwarmMemory, swarm_step
+from swarmrt.agents.swarm import MemberReports, SwarmBatch, SwarmDecision, SwarmMemory, swarm_step
 from swarmrt.agents.system import Contacts, SwarmStats, SystemAgent
 
 if TYPE_CHECKING:
@@ -148,40 +148,25 @@ def _broadcast(swarm_cmd: Message | None) -> tuple[np.ndarray, np.ndarray, np.nd
     return np.array([0, len(ids)], dtype=np.int64), ids, xy
 
 
-@dataclass
-class _ReportRows:
-    """Members' latest reports as the arrays the swarm kernel takes."""
-
-    rid: np.ndarray
-    leader: np.ndarray
-    stamp: np.ndarray
-    ready: np.ndarray
-    q: np.ndarray
-    phi: np.ndarray
-    ir: np.ndarray
-    collided: np.ndarray
-    odom_kind: np.ndarray
-    odom_value: np.ndarray
-
-    @staticmethod
-    def of(members: list[int], reports: dict[int, Message]) -> _ReportRows:
-        m = len(members)
-        rows = _ReportRows(np.asarray(members, dtype=np.int64), np.full(m, -1, np.int64),
-                           np.full(m, -1, np.int64), np.zeros(m, bool), np.full((m, 2), np.nan),
-                           np.full(m, np.nan), np.full(m, np.nan), np.zeros(m, bool),
-                           np.full(m, 2, np.int64), np.zeros(m))
-        for k, rid in enumerate(members):
-            r = reports.get(rid)
-            if r is None:
-                continue
-            rows.leader[k], rows.stamp[k], rows.ready[k] = r["leader"], r["step"], r["ready"]
-            if r["pos"] is not None:
-                rows.q[k] = r["pos"]
-            rows.phi[k] = _nan(r["rel_heading"])
-            rows.ir[k] = _nan(r["ir"])
-            rows.collided[k] = r["collided"]
-            rows.odom_kind[k], rows.odom_value[k] = r["odom_kind"], r["odom_value"]
-        return rows
+def report_rows(members: list[int], reports: dict[int, Message]) -> MemberReports:
+    """Members' latest reports as the rows :func:`swarm_step` takes (no report: stamp -1)."""
+    m = len(members)
+    rows = MemberReports(np.asarray(members, dtype=np.int64), np.full(m, -1, np.int64),
+                         np.full(m, -1, np.int64), np.zeros(m, bool), np.full((m, 2), np.nan),
+                         np.full(m, np.nan), np.full(m, np.nan), np.zeros(m, bool),
+                         np.full(m, 2, np.int64), np.zeros(m))
+    for k, rid in enumerate(members):
+        r = reports.get(rid)
+        if r is None:
+            continue
+        rows.leader[k], rows.stamp[k], rows.ready[k] = r["leader"], r["step"], r["ready"]
+        if r["pos"] is not None:
+            rows.q[k] = r["pos"]
+        rows.phi[k] = _nan(r["rel_heading"])
+        rows.ir[k] = _nan(r["ir"])
+        rows.collided[k] = r["collided"]
+        rows.odom_kind[k], rows.odom_value[k] = r["odom_kind"], r["odom_value"]
+    return rows
 
 
 class SwarmAgentRole:
@@ -210,26 +195,21 @@ class SwarmAgentRole:
         if leader != self.leader:
             self.memory.reset(0)  # its points are in the old leader's frame
             self.leader = leader
-        rows = _ReportRows.of(members, reports)
+        rows = report_rows(members, reports)
         if self.policy is not None and swarm_decision(t, self.cfg.system.decision_period):
             self.vfh = self._decide(t, rows.rid, thresholds)
-        m = len(members)
-        k = self.cfg.swarm.mobility_sectors
-        heading, leg, answers = np.zeros(1), np.zeros(1), np.full(1, -1, np.int64)
-        sector, score = np.full(m, -1, np.int64), np.zeros(m)
-        sector_scores, mean_score = np.zeros((1, k)), np.zeros(1)
-        openness, back = np.zeros((1, k)), np.zeros(1)
+        out = SwarmDecision.empty(1, len(members), self.cfg.swarm.mobility_sectors)
         toward = entry.get("toward")
-        swarm_step(np.array([self.cfg.run.seed], dtype=np.int64),
-                   np.array([self.swarm], dtype=np.int64), np.array([leader], dtype=np.int64),
-                   np.zeros(1, np.int64), np.array([0, m], dtype=np.int64),
-                   np.arange(m, dtype=np.int64),
-                   np.array([-1 if toward is None else toward[0]], dtype=np.int64),
-                   np.array([0.0 if toward is None else toward[1]]), rows.rid, rows.leader,
-                   rows.stamp, rows.ready, rows.q, rows.phi, rows.ir, rows.collided,
-                   rows.odom_kind, rows.odom_value, self.memory, self.lim, self.vfh[0:1],
-                   self.vfh[1:2], self.vfh[2:3], heading, leg, answers, sector, score,
-                   sector_scores, mean_score, openness, back)
+        swarms = SwarmBatch(np.array([self.cfg.run.seed], dtype=np.int64),
+                            np.array([self.swarm], dtype=np.int64),
+                            np.array([leader], dtype=np.int64), np.zeros(1, np.int64),
+                            np.array([0, len(members)], dtype=np.int64),
+                            np.arange(len(members), dtype=np.int64),
+                            np.array([-1 if toward is None else toward[0]], dtype=np.int64),
+                            np.array([0.0 if toward is None else toward[1]]), self.vfh[0:1],
+                            self.vfh[1:2], self.vfh[2:3])
+        swarm_step(swarms, rows, self.memory, self.lim, out)
+        heading, leg, answers, sector, score, sector_scores, mean_score, openness, back = out
         located = (rows.leader == leader) & ~np.isnan(rows.q[:, 0])
         cmd = {"step": t, "swarm": self.swarm, "leader": leader, "heading": float(heading[0]),
                "leg": float(leg[0]), "answers": int(answers[0]), "members": members,

@@ -182,6 +182,76 @@ class SwarmMemory(NamedTuple):
         self.stops_in_row[slot] = 0
 
 
+class SwarmBatch(NamedTuple):
+    """The S swarms one :func:`swarm_step` advances (arrays of length S unless noted)."""
+
+    seeds: np.ndarray
+    """Each swarm's run seed (its world's)."""
+    swarm_ids: np.ndarray
+    leaders: np.ndarray
+    slots: np.ndarray
+    """The memory slot of each swarm's agent."""
+    ptr: np.ndarray
+    """(S + 1,) CSR into ``rows``: swarm s's members are ``rows[ptr[s]:ptr[s+1]]``."""
+    rows: np.ndarray
+    """The report rows of the members, in robot-id order per swarm."""
+    toward_stamp: np.ndarray
+    """The leader report the plan's direction for the swarm is given in (-1: none)."""
+    toward_angle: np.ndarray
+    """That direction, in the leader's frame of that report."""
+    th: np.ndarray
+    """The swarm's heading parameters th, k_e, k_c (:func:`vfh_heading`)."""
+    k_e: np.ndarray
+    k_c: np.ndarray
+
+
+class MemberReports(NamedTuple):
+    """Robots' latest reports as rows of arrays, as :func:`swarm_step` takes them."""
+
+    rid: np.ndarray
+    leader: np.ndarray
+    stamp: np.ndarray
+    ready: np.ndarray
+    q: np.ndarray
+    phi: np.ndarray
+    ir: np.ndarray
+    collided: np.ndarray
+    odom_kind: np.ndarray
+    odom_value: np.ndarray
+
+
+class SwarmDecision(NamedTuple):
+    """What :func:`swarm_step` writes: each swarm's command and statistics."""
+
+    heading: np.ndarray
+    """The heading for the leader, in its frame."""
+    leg: np.ndarray
+    """The distance to drive (0: hold until the swarm has gathered)."""
+    answers: np.ndarray
+    """The leader report heading and leg answer (-1: no decision)."""
+    sector: np.ndarray
+    """Per member row (aligned with :attr:`SwarmBatch.rows`): its mobility sector."""
+    score: np.ndarray
+    """Per member row: its mobility score s_m (eq. 1)."""
+    sector_scores: np.ndarray
+    """(S, K) each mobility sector's score from its members' mean measures (NaN: nobody
+    scored there)."""
+    mean_score: np.ndarray
+    """The mean s_m over all the swarm's members (NaN: none)."""
+    openness: np.ndarray
+    """(S, K) each mobility sector's openness (:func:`sector_openness`)."""
+    back: np.ndarray
+    """The bearing of the way the swarm came (NaN: not travelled ``trail_length`` yet)."""
+
+    @staticmethod
+    def empty(swarms: int, members: int, sectors: int) -> SwarmDecision:
+        """Zeroed outputs for ``swarms`` swarms of ``members`` member rows in all."""
+        return SwarmDecision(np.zeros(swarms), np.zeros(swarms), np.full(swarms, -1, np.int64),
+                             np.full(members, -1, np.int64), np.zeros(members),
+                             np.zeros((swarms, sectors)), np.zeros(swarms),
+                             np.zeros((swarms, sectors)), np.zeros(swarms))
+
+
 @njit(cache=True)
 def sector_centres(n):
     """Centres theta_i of n sectors, starting at angle 0 (straight ahead)."""
@@ -405,20 +475,19 @@ def _update_member(mem, s, rid, stamp, qx, qy, phi, collided, okind, ovalue, lki
 
 
 @njit(cache=True)
-def swarm_step(seeds, swarm_ids, leaders, slots, ptr, idx, toward_stamp, toward_angle, rid,
-               rep_leader, stamp, ready, q, phi, ir, collided, odom_kind, odom_value, mem, lim,
-               th, k_e, k_c, out_heading, out_leg, out_answers, out_sector, out_score,
-               out_sector_scores, out_mean_score, out_open, out_back):
+def swarm_step(swarms, reports, mem, lim, out):
     """Advance S swarm agents by one step from their members' latest reports.
 
+    ``swarms`` (:class:`SwarmBatch`) names the swarms, ``reports`` (:class:`MemberReports`)
+    holds the reports, ``out`` (:class:`SwarmDecision`) receives the commands and statistics.
     Swarm s keeps its memory in slot ``slots[s]``; its members' reports are the report-array
-    rows ``idx[ptr[s]:ptr[s+1]]`` (in robot-id order). Rows whose robot follows another
+    rows ``rows[ptr[s]:ptr[s+1]]`` (in robot-id order). Rows whose robot follows another
     leader (``rep_leader``) are in another frame and are skipped, and only fresh reports
     (newer than what the slot has seen) change the memory. ``toward_stamp[s]`` /
     ``toward_angle[s]`` are the plan's direction for the swarm (-1: none): the angle in the
     leader's frame of its report of that stamp. ``out_answers[s]`` is the leader report stamp
     the heading answers, or -1 (no decision); ``out_leg[s]`` the distance to drive, 0 to hold
-    until the swarm has gathered. Per-member outputs align with ``idx``; ``out_open[s]`` is
+    until the swarm has gathered. Per-member outputs align with ``rows``; ``out_open[s]`` is
     each mobility sector's openness (:func:`sector_openness`), ``out_back[s]`` the bearing of
     the way the swarm came (NaN: it has not travelled ``trail_length`` yet).
 
@@ -434,6 +503,10 @@ def swarm_step(seeds, swarm_ids, leaders, slots, ptr, idx, toward_stamp, toward_
     ``th``, ``k_e``, ``k_c`` are swarm s's heading parameters (per swarm: Method C's swarm
     policy sets them; A and B pass the config's ``lim.th``, ``lim.k_e``, ``lim.k_c``).
     """
+    seeds, swarm_ids, leaders, slots, ptr, idx, toward_stamp, toward_angle, th, k_e, k_c = swarms
+    rid, rep_leader, stamp, ready, q, phi, ir, collided, odom_kind, odom_value = reports
+    (out_heading, out_leg, out_answers, out_sector, out_score, out_sector_scores, out_mean_score,
+     out_open, out_back) = out
     for s in range(leaders.shape[0]):
         out_heading[s], out_leg[s], out_answers[s] = 0.0, 0.0, -1
         m = slots[s]

@@ -19,6 +19,9 @@ from swarmrt.agents.individual import cohesion_radius
 from swarmrt.agents.kernel_params import swarm_limits
 from swarmrt.agents.params import SwarmParams, SystemParams
 from swarmrt.agents.swarm import (
+    MemberReports,
+    SwarmBatch,
+    SwarmDecision,
     SwarmMemory,
     exploration_improvement,
     final_histogram,
@@ -247,21 +250,16 @@ class OneSwarm:
         self.leader_of = np.zeros(n, np.int64)
         self.toward = (-1, 0.0)  # the plan's direction for the swarm: none
 
-    def step(self, stamp: int) -> dict:
-        n, k = self.n, self.lim.mobility_sectors
-        out = dict(heading=np.zeros(1), leg=np.zeros(1), answers=np.zeros(1, np.int64),
-                   sector=np.zeros(n, np.int64), score=np.zeros(n),
-                   sector_scores=np.zeros((1, k)), mean_score=np.zeros(1),
-                   open=np.zeros((1, k)), back=np.zeros(1))
-        swarm_step(np.array([5]), np.array([7]), np.array([0]), np.array([0]),
-                   np.array([0, n]), np.arange(n), np.array([self.toward[0]]),
-                   np.array([self.toward[1]]), np.arange(n), self.leader_of,
-                   np.full(n, stamp), self.ready, self.q, self.phi, self.ir, self.collided,
-                   self.kind, self.value, self.mem, self.lim, np.array([self.lim.th]),
-                   np.array([self.lim.k_e]), np.array([self.lim.k_c]), out["heading"],
-                   out["leg"],
-                   out["answers"], out["sector"], out["score"], out["sector_scores"],
-                   out["mean_score"], out["open"], out["back"])
+    def step(self, stamp: int) -> SwarmDecision:
+        n, lim = self.n, self.lim
+        out = SwarmDecision.empty(1, n, lim.mobility_sectors)
+        swarms = SwarmBatch(np.array([5]), np.array([7]), np.array([0]), np.array([0]),
+                            np.array([0, n]), np.arange(n), np.array([self.toward[0]]),
+                            np.array([self.toward[1]]), np.array([lim.th]), np.array([lim.k_e]),
+                            np.array([lim.k_c]))
+        reports = MemberReports(np.arange(n), self.leader_of, np.full(n, stamp), self.ready,
+                                self.q, self.phi, self.ir, self.collided, self.kind, self.value)
+        swarm_step(swarms, reports, self.mem, lim, out)
         return out
 
     def hits(self) -> np.ndarray:
@@ -298,18 +296,18 @@ def test_leader_holds_until_gathered_then_gets_a_leg():
     legs, answers = [], []
     for stamp in range(0, 10, 2):  # one answer per radio round trip (see the next test)
         out = sw.step(stamp)
-        answers.append(int(out["answers"][0]))
-        legs.append(out["leg"][0])
+        answers.append(int(out.answers[0]))
+        legs.append(out.leg[0])
     assert legs == [0.0, 0.0, 0.0, LIM.leader_leg, LIM.leader_leg]  # max_hold holds, then a leg
     assert answers == [0, 2, 4, 6, 6]  # ... sent again while the leader is still ready
     sw.ready[0] = False  # the leader took it
-    assert sw.step(10)["answers"][0] == -1  # a busy leader gets no decision
+    assert sw.step(10).answers[0] == -1  # a busy leader gets no decision
     sw.ready[0] = True
     sw.q[1:] = [(0.3, 0.0), (0.0, 0.3), (1.5, 0.0)]  # 2 of 3 located members gathered
     out = sw.step(12)
-    assert out["leg"][0] == LIM.leader_leg and out["answers"][0] == 12
+    assert out.leg[0] == LIM.leader_leg and out.answers[0] == 12
     out = sw.step(12)
-    assert out["answers"][0] == -1  # a stale (already answered) leader report: no decision
+    assert out.answers[0] == -1  # a stale (already answered) leader report: no decision
 
 
 def test_a_ready_leader_is_answered_once_per_round_trip():
@@ -320,8 +318,8 @@ def test_a_ready_leader_is_answered_once_per_round_trip():
     # the answer to report 0 goes out at step 1; the leader's report 1 was sent before it
     # could see it: answering that one too would send a second heading it never drives.
     # Report 2 still says ready: the answer is late or lost, and goes again unchanged
-    assert [int(o["answers"][0]) for o in outs] == [0, -1, 0, -1, 0, -1]
-    assert {float(o["heading"][0]) for o in outs[::2]} == {float(outs[0]["heading"][0])}
+    assert [int(o.answers[0]) for o in outs] == [0, -1, 0, -1, 0, -1]
+    assert {float(o.heading[0]) for o in outs[::2]} == {float(outs[0].heading[0])}
 
 
 def test_an_outstanding_leg_ends_when_the_leader_is_seen_taking_it():
@@ -329,12 +327,12 @@ def test_an_outstanding_leg_ends_when_the_leader_is_seen_taking_it():
         sw = OneSwarm(n=2)
         sw.q[1] = (0.3, 0.0)
         sw.ready[0] = True
-        assert sw.step(0)["leg"][0] == LIM.leader_leg  # a leg answering report 0
+        assert sw.step(0).leg[0] == LIM.leader_leg  # a leg answering report 0
         sw.ready[0], sw.kind[0] = ready_at_2, odometry_at_2
         sw.value[0] = 0.05 if odometry_at_2 == DRIVE else 0.0
-        at_2 = int(sw.step(2)["answers"][0])
+        at_2 = int(sw.step(2).answers[0])
         sw.ready[0], sw.kind[0], sw.value[0] = True, IDLE, 0.0
-        return at_2, int(sw.step(4)["answers"][0])
+        return at_2, int(sw.step(4).answers[0])
 
     assert answers_at_2_and_4(False, ROTATE) == (-1, 4)  # busy turning, then a new leg
     assert answers_at_2_and_4(True, DRIVE) == (2, 2)  # it drove (its busy reports lost): new
@@ -345,7 +343,7 @@ def test_a_leg_never_seen_taken_is_decided_anew_after_the_leaders_patience():
     sw = OneSwarm(n=2)
     sw.q[1] = (0.3, 0.0)
     sw.ready[0] = True
-    answered = [int(sw.step(stamp)["answers"][0]) for stamp in range(0, 40, 2)]
+    answered = [int(sw.step(stamp).answers[0]) for stamp in range(0, 40, 2)]
     patience = LIM.answer_patience
     assert answered[0] == 0 and set(answered[1:]) <= {0} | set(range(patience + 1, 40))
     fresh = [a for a in answered if a > 0]
@@ -360,7 +358,7 @@ def _spread_after_leg(blocked: bool, **changes) -> float:
         sw.q[1] = (0.3, 0.0)
         sw.ready[0] = True
         sw.mem.leg_driven[0] = 0.0 if blocked else LIM.leader_leg
-        out.append(sw.step(stamp)["heading"][0])
+        out.append(sw.step(stamp).heading[0])
     return np.abs(np.array(out)).max()
 
 
@@ -390,7 +388,7 @@ def _headings_after_blocked_legs(stops_before: int, **changes) -> np.ndarray:
         sw.mem.stops_in_row[0] = stops_before
         sw.mem.trail[0] = (-LIM.trail_length, 0.0)
         sw.mem.travelled[0] = True
-        out.append(sw.step(stamp)["heading"][0])
+        out.append(sw.step(stamp).heading[0])
     return np.abs(np.array(out))
 
 
@@ -427,22 +425,22 @@ def test_stuck_member_scores_below_a_moving_one():
         sw.q[1, 0] += 0.02  # robot 1 really moved outward; robot 2 is blocked, did not move
         sw.collided[2] = True
         out = sw.step(stamp)
-    s = out["score"]
+    s = out.score
     assert s[1] > SystemParams().good_score > s[2]
-    assert out["sector"].tolist() == [-1, 0, LIM.mobility_sectors // 2]
-    sector_scores = out["sector_scores"][0]
+    assert out.sector.tolist() == [-1, 0, LIM.mobility_sectors // 2]
+    sector_scores = out.sector_scores[0]
     assert sector_scores[0] == pytest.approx(s[1])
     assert sector_scores[LIM.mobility_sectors // 2] == pytest.approx(s[2])
     assert np.isnan(sector_scores[[1, 2, 3, 5, 6, 7]]).all()
-    assert out["mean_score"][0] == pytest.approx(s.mean())
+    assert out.mean_score[0] == pytest.approx(s.mean())
 
 
 def test_no_motion_seen_scores_no_sector():
     sw = OneSwarm(n=3)
     sw.q[1], sw.q[2] = (0.5, 0.0), (0.0, 0.5)
     out = sw.step(0)
-    assert np.isnan(out["sector_scores"][0]).all()  # nobody seen moving yet
-    assert out["sector"].tolist() == [-1, 0, 2]  # but everyone is somewhere
+    assert np.isnan(out.sector_scores[0]).all()  # nobody seen moving yet
+    assert out.sector.tolist() == [-1, 0, 2]  # but everyone is somewhere
 
 
 def test_the_core_round_the_leader_explores_no_sector():
@@ -455,8 +453,8 @@ def test_the_core_round_the_leader_explores_no_sector():
         out = sw.step(stamp)
         sw.kind[0], sw.value[0] = DRIVE, 0.0
     # the leader's (zero) motion updates everyone's evidence; robot 1 stays in the core
-    scores = out["sector_scores"][0]
-    assert out["sector"].tolist() == [-1, 0, 2]
+    scores = out.sector_scores[0]
+    assert out.sector.tolist() == [-1, 0, 2]
     assert np.isnan(scores[0]) and np.isfinite(scores[2])
 
 
@@ -491,16 +489,16 @@ def test_the_way_the_swarm_came_is_known_once_it_has_travelled():
     backs = []
     for stamp in range(40):
         sw.kind[0], sw.value[0] = DRIVE, 0.05
-        backs.append(sw.step(stamp)["back"][0])
+        backs.append(sw.step(stamp).back[0])
     need = math.ceil(0.99 * LIM.trail_length / 0.05)
     assert np.isnan(backs[:need - 1]).all()  # not before it has gone trail_length
     assert abs(wrap_angle(np.array(backs[need:]) - math.pi)).max() < 1e-9  # straight behind
     sw.kind[0], sw.value[0] = ROTATE, math.pi / 2  # it turns left: the way back is on its left
-    assert sw.step(40)["back"][0] == pytest.approx(math.pi / 2)
+    assert sw.step(40).back[0] == pytest.approx(math.pi / 2)
     for stamp in range(41, 50):  # it drives on: the trail follows, pulled behind it
         sw.kind[0], sw.value[0] = DRIVE, 0.05
         out = sw.step(stamp)
-    assert math.pi / 2 < out["back"][0] < math.pi
+    assert math.pi / 2 < out.back[0] < math.pi
 
 
 def test_openness_falls_where_hits_are():
@@ -509,7 +507,7 @@ def test_openness_falls_where_hits_are():
     k = len(hx)
     sw.mem.hx[0, :k], sw.mem.hy[0, :k], sw.mem.hw[0, :k] = hx, hy, hw
     out = sw.step(0)
-    openness = out["open"][0]
+    openness = out.openness[0]
     assert openness[0] < 0.5  # the wall ahead
     mu_free = 1.0 / (1.0 + math.exp(-LIM.k_c * (1.0 - LIM.th)))
     assert openness[2:7] == pytest.approx(mu_free)  # nothing seen there
@@ -524,8 +522,8 @@ def test_the_plans_direction_centres_the_next_decision_and_puts_the_way_back_beh
             sw.ready[0] = True
             sw.toward = (stamp - 1, angle)
             out = sw.step(stamp)
-            heads.append(out["heading"][0])
-            assert out["back"][0] == pytest.approx(wrap_angle(np.array(angle + math.pi)))
+            heads.append(out.heading[0])
+            assert out.back[0] == pytest.approx(wrap_angle(np.array(angle + math.pi)))
         assert np.abs(wrap_angle(np.array(heads) - angle)).max() <= math.radians(40)
 
 

@@ -51,7 +51,13 @@ from swarmrt.agents.policy import (
     system_choice,
     system_decision,
 )
-from swarmrt.agents.swarm import SwarmMemory, swarm_step
+from swarmrt.agents.swarm import (
+    MemberReports,
+    SwarmBatch,
+    SwarmDecision,
+    SwarmMemory,
+    swarm_step,
+)
 from swarmrt.agents.system import Contacts, SwarmStats, SystemAgent
 from swarmrt.runtime.config import RunConfig
 from swarmrt.runtime.episode.radio import KEY, FastRadio, ReportStore
@@ -373,29 +379,26 @@ class FastRunner:
             rep, rids = self.agent_store.arrays, self.agent_rids
         b = self.binding
         ns = len(b.slots)
-        k = self.cfg.swarm.mobility_sectors
-        heading, leg, answers = np.zeros(ns), np.zeros(ns), np.full(ns, -1, np.int64)
-        sector, score = np.full(len(b.rows), -1, np.int64), np.zeros(len(b.rows))
-        sector_scores, mean_score = np.zeros((ns, k)), np.zeros(ns)
-        openness, back = np.zeros((ns, k)), np.zeros(ns)
+        out = SwarmDecision.empty(ns, len(b.rows), self.cfg.swarm.mobility_sectors)
         if self.decider is not None and ns and swarm_decision(self.t,
                                                                self.cfg.system.decision_period):
             self._decide_swarms()
         vfh = self.vfh[b.slots]
-        swarm_step(b.seeds, b.swarm_ids, b.leaders, b.slots, b.ptr, b.rows, b.toward_stamp,
-                   b.toward_angle, rids, rep.leader, rep.stamp, rep.ready, rep.q, rep.phi,
-                   rep.ir, rep.collided, rep.odom_kind, rep.odom_value, self.memory, self.slim,
-                   np.ascontiguousarray(vfh[:, 0]), np.ascontiguousarray(vfh[:, 1]),
-                   np.ascontiguousarray(vfh[:, 2]), heading, leg, answers, sector, score,
-                   sector_scores, mean_score, openness, back)
+        swarms = SwarmBatch(b.seeds, b.swarm_ids, b.leaders, b.slots, b.ptr, b.rows,
+                            b.toward_stamp, b.toward_angle, np.ascontiguousarray(vfh[:, 0]),
+                            np.ascontiguousarray(vfh[:, 1]), np.ascontiguousarray(vfh[:, 2]))
+        reports = MemberReports(rids, rep.leader, rep.stamp, rep.ready, rep.q, rep.phi, rep.ir,
+                                rep.collided, rep.odom_kind, rep.odom_value)
+        swarm_step(swarms, reports, self.memory, self.slim, out)
         q = rep.q[b.rows]
         valid = (rep.leader[b.rows] == b.member_leader) & ~np.isnan(q[:, 0])
         segment = np.repeat(np.arange(ns), np.diff(b.ptr))
         bptr = np.zeros(ns + 1, np.int64)
         bptr[1:] = np.cumsum(np.bincount(segment[valid], minlength=ns))
-        return SwarmOutputs(b.slots, b.swarm_ids, b.leaders, heading, leg, answers, b.ptr,
-                            b.rows, sector, score, sector_scores, mean_score, openness, back,
-                            bptr, rids[b.rows][valid], q[valid])
+        return SwarmOutputs(b.slots, b.swarm_ids, b.leaders, out.heading, out.leg, out.answers,
+                            b.ptr, b.rows, out.sector, out.score, out.sector_scores,
+                            out.mean_score, out.openness, out.back, bptr, rids[b.rows][valid],
+                            q[valid])
 
     def swarm_states(self) -> tuple[np.ndarray, np.ndarray]:
         """s_l of every bound swarm (rows in binding order) and its world, as the swarm agents
