@@ -204,8 +204,8 @@ def ask(sim, action: str, args: dict | None = None, request: str = "r1", topic: 
     """Hand the sim one command as its handler gets it; return its answer, decoded."""
     key = sim.node.keys.admin(topic)
     payload = codec.encode("fault", step=0, id=request, action=action, args=args or {})
-    sim._on_admin(key, payload, net=topic == "net")
-    return codec.decode(sim.acks[request], "fault_ack")
+    sim.desk.on_admin(key, payload, net=topic == "net")
+    return codec.decode(sim.desk.acks[request], "fault_ack")
 
 
 def test_every_kind_of_fault_is_accepted_and_show_lists_each(sim):
@@ -227,8 +227,8 @@ def test_every_kind_of_fault_is_accepted_and_show_lists_each(sim):
     assert shown["rules"] == sim.node.model.describe()
     healed = ask(sim, "heal", {"kind": "partition"}, request="h1")
     assert healed["from_step"] == 43 and healed["rules"][3]["to_step"] == 43
-    assert [f["action"] for f in sim.faults] == ["loss", "delay", "burst", "partition", "heal"]
-    assert sim.pending_events[0][0] == \
+    assert [f["action"] for f in sim.desk.faults] == ["loss", "delay", "burst", "partition", "heal"]
+    assert sim.desk.pending_events[0][0] == \
         'loss {"between": ["swarm-agent/0", "system"], "loss": 0.9, "to_step": 243} from step 43'
 
 
@@ -246,29 +246,29 @@ def test_refused_faults_say_why_and_change_nothing(sim):
         answer = ask(sim, action, args, request=request.replace(" ", "-"))
         assert not answer["accepted"] and answer["from_step"] == -1, request
         assert why in answer["reason"], (request, answer["reason"])
-    assert sim.faults == [] and sim.node.model.rules == () and sim.pending_events == []
+    assert sim.desk.faults == [] and sim.node.model.rules == () and sim.desk.pending_events == []
     assert sim.node.rejections.count("sim", "schema") == len(refusals)
 
 
 def test_a_run_takes_at_most_its_live_faults(sim):
-    from swarmrt.runtime.roles.sim import MAX_FAULTS
+    from swarmrt.runtime.roles.operator_desk import MAX_FAULTS
 
     for i in range(MAX_FAULTS):
         assert ask(sim, "heal", request=f"h{i}")["accepted"]
     answer = ask(sim, "loss", {"loss": 0.1}, request="one-more")
     assert not answer["accepted"] and "start a new run for more" in answer["reason"]
-    assert len(sim.faults) == MAX_FAULTS
+    assert len(sim.desk.faults) == MAX_FAULTS
     codec.decode(codec.encode("clock", step=1, alive=[], reported=[], swarms=[], planned=False,
-                              faults=sim.faults, final=False, links=None), "clock")  # they fit
+                              faults=sim.desk.faults, final=False, links=None), "clock")  # they fit
 
 
 def test_a_repeated_request_is_applied_once_and_answered_alike(sim):
     first = ask(sim, "loss", {"loss": 0.2}, request="same")
     sim.clock_step += 5
     again = ask(sim, "loss", {"loss": 0.2}, request="same")
-    assert again == first and len(sim.faults) == 1 and len(sim.pending_events) == 1
+    assert again == first and len(sim.desk.faults) == 1 and len(sim.desk.pending_events) == 1
     other = ask(sim, "loss", {"loss": 0.2}, request="other")
-    assert other["from_step"] == first["from_step"] + 5 and len(sim.faults) == 2
+    assert other["from_step"] == first["from_step"] + 5 and len(sim.desk.faults) == 2
 
 
 def test_once_the_episode_is_over_every_command_is_refused(sim):
@@ -278,30 +278,30 @@ def test_once_the_episode_is_over_every_command_is_refused(sim):
                      request=f"late-{action}", topic=topic)
         assert not answer["accepted"]
         assert answer["reason"].startswith("the episode is over (it ended at step 120 of 120)")
-    assert sim.faults == [] and sim.pending_events == []
+    assert sim.desk.faults == [] and sim.desk.pending_events == []
 
 
 def test_a_network_fault_is_recorded_at_the_next_step(sim):
     sim.clock_step = 7
     answer = ask(sim, "cut-radio", {"container": "c1", "robot": 2}, request="n1", topic="net")
     assert answer["accepted"] and answer["from_step"] == 8 and answer["rules"] == []
-    assert sim.pending_events == [('net cut-radio {"container": "c1", "robot": 2}',
+    assert sim.desk.pending_events == [('net cut-radio {"container": "c1", "robot": 2}',
                                    "cut-radio", {"container": "c1", "robot": 2})]
 
 
 def test_a_command_with_a_bad_request_id_is_counted_not_answered(sim):
     payload = codec.encode("fault", step=0, id="a/b", action="show", args={})
-    sim._on_admin(sim.node.keys.admin("fault"), payload, net=False)
-    assert sim.acks == {} and sim.node.rejections.count("sim", "schema") == 1
+    sim.desk.on_admin(sim.node.keys.admin("fault"), payload, net=False)
+    assert sim.desk.acks == {} and sim.node.rejections.count("sim", "schema") == 1
 
 
 def test_the_status_lockstep_is_the_verdict_result_json_gives_so_far(sim):
     assert sim.verdict() == (True, 0, -1) and sim.status()["exact"]
     sim._issue(5, "late", "cmd", ["robot/1"])
     sim._issue(5, "late", "plan", ["system"])
-    sim.net_faults.append((8, "cut-radio"))  # injected on purpose: what goes late is expected
+    sim.desk.net_faults.append((8, "cut-radio"))  # injected on purpose: what goes late is expected
     sim._issue(9, "late", "cmd", ["robot/2"])
-    sim.net_faults.append((12, "heal-radio"))
+    sim.desk.net_faults.append((12, "heal-radio"))
     sim._issue(14, "failed", "robot", ["robot/0"])
     assert sim.verdict() == (False, 2, 14)
     status = sim.status()

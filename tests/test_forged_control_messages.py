@@ -30,7 +30,8 @@ from swarmrt.runtime.bus.security import identity, may_publish
 from swarmrt.runtime.bus.transport import start_router
 from swarmrt.runtime.config import from_dict
 from swarmrt.runtime.roles.checks import content_check, pool_agent_token
-from swarmrt.runtime.roles.sim import Simulator, faults_in_force
+from swarmrt.runtime.roles.operator_desk import OperatorDesk, faults_in_force
+from swarmrt.runtime.roles.sim import Simulator
 from swarmrt.runtime.roles.swarm_agent import ReportSubscription
 
 RUN = "t1"
@@ -139,7 +140,7 @@ def net(at: int, action: str, container: str, **args) -> tuple:
 
 
 def expected(net_faults, step: int) -> bool:
-    return Simulator._expected(SimpleNamespace(net_faults=net_faults), step)
+    return OperatorDesk.expected(SimpleNamespace(net_faults=net_faults), step)
 
 
 def test_a_restart_ends_the_kill_of_its_container():
@@ -178,7 +179,7 @@ def test_the_verdict_follows_the_notes_the_sim_records(sim):
     def note(action: str, container: str, request: str) -> None:
         payload = codec.encode("fault", step=0, id=request, action=action,
                                args={"container": container, "service": "robot"})
-        sim._on_admin(K.admin("net"), payload, net=True)
+        sim.desk.on_admin(K.admin("net"), payload, net=True)
 
     steps = iter(range(100))
 
@@ -195,7 +196,7 @@ def test_the_verdict_follows_the_notes_the_sim_records(sim):
     step()
     later = step()
     sim._issue(later, "late", "cmd", ["robot/2"])
-    assert [(t, a, args["container"]) for t, a, args in sim.net_faults] == [
+    assert [(t, a, args["container"]) for t, a, args in sim.desk.net_faults] == [
         (1, "kill", "robot-1"), (2, "restart", "robot-1")]
     result = sim.lockstep()
     assert result["lockstep"] == "degraded" and result["lockstep_unexpected"] == 1

@@ -7,16 +7,11 @@ commands, and records the step. Robots join by asking for an id; a robot whose p
 process may claim a failed id back. The outputs are written at the end, and a checkpoint of
 them every ``checkpoint_every`` steps, so a killed run leaves partial results.
 
-The operator's side: commands from ``swarmrt fault`` arrive on ``admin/fault`` (``admin/net``
-for network faults done outside the run, recorded as events). Each carries a request id; the
-sim checks it on its own impairment model, applies it from a step later than any a process
-has judged yet, relays it in every clock from then on (so every process applies it from the
-same step), and answers on ``admin/ack/<nonce>``: accepted from step S, or refused and why. A
-repeated id (the operator re-sends until it hears the answer) is applied once and answered
-again. Twice a second the sim publishes the run's ``status`` on ``admin/status`` (step, rate,
-R, swarms, roles and their last steps, rules, the lockstep's verdict so far, what the open
-step waits for), and every ``progress_every`` seconds it logs a progress line, so a compose
-run's log shows where it is.
+The operator's commands (``swarmrt fault``) go to its desk (:mod:`.operator_desk`). Twice a
+second the sim publishes the run's ``status`` on ``admin/status`` (step, rate, R, swarms,
+roles and their last steps, rules, the lockstep's verdict so far, what the open step waits
+for), and every ``progress_every`` seconds it logs a progress line, so a compose run's log
+shows where it is.
 
 Everything runs on the sim's own thread, as every role's handlers do (Node.pump): the status
 is built and published there too, between steps and inside every wait (the sim's waits are
@@ -26,16 +21,13 @@ shows, with the roles it waits for and for how long, and no state is shared with
 
 from __future__ import annotations
 
-import json
 import logging
 import signal
 import time
-from collections import OrderedDict
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
-import msgpack
 import numpy as np
 
 from swarmrt.agents.roles import initial_plan, plan_beliefs
@@ -47,22 +39,13 @@ from swarmrt.runtime.episode.inproc import obs_message
 from swarmrt.runtime.episode.record import EpisodeRecord
 from swarmrt.runtime.progress import Progress
 from swarmrt.runtime.roles.checks import content_check, role_token
+from swarmrt.runtime.roles.operator_desk import OperatorDesk
 from swarmrt.runtime.roles.status import STATUS_EVERY, LockstepBoard, progress_figures
 from swarmrt.sim.maps import resolve_env
 from swarmrt.sim.world import IDLE, World
 
 log = logging.getLogger("swarmrt")
 
-MAX_FAULTS = 64
-"""Live faults a run accepts: each is re-sent in every clock (the clock carries at most 64)."""
-FAULT_LEAD = 2
-"""A live fault takes effect this many steps after the first clock that relays it."""
-MAX_FAULT_BYTES = 512
-"""A live fault's arguments, packed, at most: every clock carries every fault."""
-ANSWERS_KEPT = 256
-"""Answers to operator commands kept for repeated request ids."""
-RULES_BUDGET = 32 * 1024
-"""Bytes of impairment rules at most in one answer or status message (64 KiB in all)."""
 PROGRESS_EVERY = 10.0
 """Seconds between two progress lines in the sim's log (0: none)."""
 PROBE_ROUNDS = (1, 2)
@@ -75,26 +58,6 @@ STATS_GRACE = 3.0
 """Seconds the sim waits, after the final clock, for the next role's counters."""
 MAX_COUNT = 2**63 - 1
 """A counter of a role's ``role_stats`` is an integer in [0, MAX_COUNT]."""
-NET_FAULTS = {"cut-radio": "cut", "net-loss": "shaped", "bandwidth": "shaped",
-              "pause": "paused", "kill": "killed"}
-"""``admin/net`` actions that put their target in a faulty state (``swarmrt fault``)."""
-NET_HEALS = {"heal-radio": "cut", "net-heal": "shaped", "unpause": "paused",
-             "restart": "killed"}
-"""``admin/net`` actions that end one state of their target."""
-_PER_NETWORK = ("cut", "shaped")
-"""States held per network of a container (``--network``, radio by default)."""
-
-
-class PendingEvent(NamedTuple):
-    """A fault event to record at the next clock."""
-
-    detail: str
-    net_action: str | None = None
-    """The ``admin/net`` action (a fault done outside the run), or None for a live fault."""
-    net_args: dict[str, Any] | None = None
-    """That action's arguments (its target), kept for the lockstep's expected issues."""
-
-
 class Simulator:
     """The sim role: world, joins, lockstep barrier, recording and outputs."""
 
@@ -117,11 +80,6 @@ class Simulator:
         self.robot_alive: set[int] = set()
         self.agents_alive: set[str] = set()
         self.system_alive = False
-        self.faults: list[Message] = []
-        self.pending_events: list[PendingEvent] = []
-        """Fault events to record at the next clock."""
-        self.acks: OrderedDict[str, bytes] = OrderedDict()
-        """The answer to each recent operator request id (a repeat is answered alike)."""
         self.ended = False
         self.started: float | None = None
         self.collecting: tuple[int, list[int], float] | None = None
@@ -145,11 +103,11 @@ class Simulator:
         self.plan = initial_plan(self.cfg)
         self.answers: dict[int, dict[str, set[str]]] = {}
         self.issues: list[dict[str, Any]] = []
-        self.net_faults: list[tuple[int, str] | tuple[int, str, dict[str, Any]]] = []
-        """Network and container faults recorded (admin/net): (step, action, its args)."""
         self.sim_events: list[dict[str, Any]] = []
         self.wait_lost = LinkStats()
         self.telemetry_sent = np.zeros(self.grid.rows * self.grid.cols, dtype=bool)
+        self.desk = OperatorDesk(node, self.cfg.run.steps, lambda: self.clock_step,
+                                 lambda: self.ended or self.stopping)
         self._subscribe()
 
     def _subscribe(self) -> None:
@@ -160,8 +118,8 @@ class Simulator:
         node.subscribe_all(k.all_done(), node.mail.handler("done", self._done_check))
         node.subscribe_all(k.all_role_stats(), self._on_stats)
         node.subscribe_all(k.all_ready(), self._on_ready)
-        node.subscribe_all(k.admin("fault"), self._on_fault)
-        node.subscribe_all(k.admin("net"), self._on_net)
+        node.subscribe_all(k.admin("fault"), self.desk.on_fault)
+        node.subscribe_all(k.admin("net"), self.desk.on_net)
         node.watch_alive(node.body_bus, k.all_alive(),
                          lambda key, up: self._on_alive(key, up, "body"))
         node.watch_alive(node.radio_bus, k.all_alive(),
@@ -296,94 +254,6 @@ class Simulator:
             return
         self.role_stats[msg["role"]] = msg
 
-    def _on_fault(self, key: str, payload: bytes) -> None:
-        self._on_admin(key, payload, net=False)
-
-    def _on_net(self, key: str, payload: bytes) -> None:
-        """A network-level fault or heal done outside the run (``swarmrt fault cut-radio``,
-        ...): nothing to apply here, only an event to record."""
-        self._on_admin(key, payload, net=True)
-
-    def _on_admin(self, key: str, payload: bytes, net: bool) -> None:
-        """An operator command: apply it once per request id, answer every copy of it."""
-        msg = self.node.rejections.decode("sim", key, payload, "fault")
-        if msg is None:
-            return
-        try:
-            answer_key = self.node.keys.fault_ack(msg["id"])
-        except BadKey as err:
-            self.node.rejections.record("sim", codec.Rejected("schema", str(err)), key)
-            return
-        answer = self.acks.get(msg["id"])
-        if answer is None:
-            answer = self._answer(msg, net, key)
-            self.acks[msg["id"]] = answer
-            while len(self.acks) > ANSWERS_KEPT:
-                self.acks.popitem(last=False)
-        for bus in self.node.buses:
-            bus.publish(answer_key, answer)
-
-    def _answer(self, msg: Message, net: bool, key: str) -> bytes:
-        """Apply one command; the ``fault_ack`` that answers it."""
-        action = msg["action"]
-        if self.ended or self.stopping:
-            from_step, reason = -1, (f"the episode is over (it ended at step "
-                                     f"{self.clock_step} of {self.cfg.run.steps}); nothing "
-                                     "changed")
-        elif net:
-            from_step, reason = self.clock_step + 1, ""
-            self.pending_events.append(PendingEvent(
-                f"net {action} {json.dumps(msg['args'], sort_keys=True)}", action,
-                dict(msg["args"])))
-        elif action == "show":
-            from_step, reason = -1, ""
-        else:
-            from_step, reason = self._apply_fault(action, dict(msg["args"]))
-            if reason:
-                self.node.rejections.record("sim", codec.Rejected("schema", reason), key)
-        return codec.encode("fault_ack", step=max(self.clock_step, 0), id=msg["id"],
-                            action=action, accepted=not reason,
-                            from_step=from_step if not reason else -1, reason=reason[:256],
-                            rules=self._rules())
-
-    def _apply_fault(self, action: str, args: dict[str, Any]) -> tuple[int, str]:
-        """Check a live fault on the sim's own model and apply it from the step after the
-        next clock's (relayed in every clock from the next one on): (from step, "") or
-        (-1, why it was refused)."""
-        step = self.clock_step + 1 + FAULT_LEAD
-        if len(msgpack.packb(args)) > MAX_FAULT_BYTES:
-            return -1, (f"fault arguments of {len(msgpack.packb(args))} bytes; at most "
-                        f"{MAX_FAULT_BYTES}")
-        duration = args.pop("duration", None)
-        if duration is not None:
-            if isinstance(duration, bool) or not isinstance(duration, int) or \
-                    not 0 < duration <= codec.MAX_STEP - step:
-                return -1, (f"fault duration {duration!r}: expected steps, an integer in "
-                            f"[1, {codec.MAX_STEP - step}]")
-            args["to_step"] = step + duration
-        if len(self.faults) >= MAX_FAULTS:
-            return -1, (f"this run has had its {MAX_FAULTS} live faults (every clock carries "
-                        "each); start a new run for more")
-        fault = {"step": step, "action": action, "args": args}
-        try:
-            self.node.model.apply_fault(fault)
-        except ValueError as err:
-            return -1, str(err)
-        self.faults.append(fault)
-        self.pending_events.append(
-            PendingEvent(f"{action} {json.dumps(args, sort_keys=True)} from step {step}"))
-        return step, ""
-
-    def _rules(self) -> list[dict[str, Any]]:
-        """The impairment rules, in order, as many as fit :data:`RULES_BUDGET`."""
-        rules, size = [], 0
-        for rule in json.loads(json.dumps(self.node.model.describe())):
-            size += len(msgpack.packb(rule))
-            if size > RULES_BUDGET or len(rules) >= codec.MAX_RULES:
-                break
-            rules.append(rule)
-        return rules
-
     # -- status (on the sim's own thread, between and within its waits) -------------------
 
     def _wait(self, predicate: Callable[[], bool], timeout: float) -> bool:
@@ -424,7 +294,7 @@ class Simulator:
         """The lockstep so far, as result.json will judge it (:meth:`lockstep`, without the
         copies roles report lost at exit): (exact, steps with an unexpected issue, the
         last of them or -1)."""
-        steps = {i["step"] for i in self.issues if not self._expected(i["step"])}
+        steps = {i["step"] for i in self.issues if not self.desk.expected(i["step"])}
         return not steps, len(steps), max(steps, default=-1)
 
     def status(self) -> dict[str, Any]:
@@ -454,7 +324,7 @@ class Simulator:
                        for e in self.plan["swarms"]],  # the plan's entries carry more
             "roles": [{"role": r, "alive": r in alive, "last_step": board["last_step"][r]}
                       for r in roles],
-            "rules": self._rules(), "exact": exact, "degraded_steps": degraded,
+            "rules": self.desk.rules(), "exact": exact, "degraded_steps": degraded,
             "last_degraded": last, "waiting": waiting, "waiting_for": waited,
         }
 
@@ -607,18 +477,14 @@ class Simulator:
         obs = self.world.last_obs
         for rid in alive:
             self.node.publish(self.node.keys.obs(rid), "obs", obs_message(obs, 0, rid, t))
-        events, self.pending_events = self.pending_events, []
-        for detail, net, args in events:
-            if net is not None:  # a network fault: done now, outside the run
-                self.net_faults.append((t, net, args or {}))
-                detail = f"{detail} at step {t}"
+        for detail in self.desk.take_events(t):
             self._event("fault", -1, detail[:256])
-        # a fault accepted from here on is in a later clock (see _apply_fault); commands are
-        # handled only inside the sim's waits, never between these lines
+        # a fault accepted from here on is in a later clock (OperatorDesk._apply_fault):
+        # commands are handled only inside the sim's waits, never between these lines
         self.clock_step = t
         self.node.publish_all(self.node.keys.clock(), "clock", {
             "step": t, "alive": alive, "reported": reported, "swarms": swarms,
-            "planned": planned, "faults": list(self.faults), "final": False,
+            "planned": planned, "faults": list(self.desk.faults), "final": False,
             "links": self._link_state(t)})
 
     def _link_state(self, t: int) -> dict[str, Any] | None:
@@ -765,7 +631,7 @@ class Simulator:
                     | ({"system"} if self.system_alive else set())) & self.roles
         self.node.publish_all(self.node.keys.clock(), "clock", {
             "step": t, "alive": [], "reported": reported, "swarms": swarms,
-            "planned": planned, "faults": list(self.faults), "final": True, "links": None})
+            "planned": planned, "faults": list(self.desk.faults), "final": True, "links": None})
         # roles that are still sending their counters are not gone: wait while they come
         heard = -1
         while heard < len(self.role_stats) and not expected <= set(self.role_stats):
@@ -779,12 +645,6 @@ class Simulator:
         if len(self.issues) < MAX_ISSUES:
             self.issues.append({"step": step, "kind": kind, "what": what, "roles": roles})
 
-    def _expected(self, step: int) -> bool:
-        """Whether a network or container fault injected on purpose (``swarmrt fault``,
-        recorded on admin/net) was in force at ``step``: what goes late then is expected.
-        Faults are in force per target (:func:`faults_in_force`)."""
-        return bool(faults_in_force(self.net_faults, step))
-
     def lockstep(self) -> dict[str, Any]:
         """result.json's verdict: "exact" when every step waited for everything it needed
         (so the trajectory is the seed's, as in-process), else "degraded", with each issue's
@@ -796,7 +656,7 @@ class Simulator:
                 issues.append({"step": step, "kind": "lost", "what": family, "roles": [role]})
         issues.sort(key=lambda i: (i["step"], i["kind"], i["what"]))
         for issue in issues:
-            issue["expected"] = self._expected(issue["step"])
+            issue["expected"] = self.desk.expected(issue["step"])
         degraded = [i for i in issues if not i["expected"]]
         return {"lockstep": "degraded" if degraded else "exact",
                 "lockstep_issues": issues[:MAX_ISSUES],
@@ -860,42 +720,6 @@ def counters_problem(msg: Message) -> str | None:
             if problem:
                 return problem
     return None
-
-
-def faults_in_force(net_faults: list, step: int) -> set[tuple[str, str, str | None]]:
-    """The network and container faults in force at ``step``, as (container, state,
-    network or None): each ``admin/net`` note ``(at, action[, args])`` acts on its target
-    (``args.container``, ``args.network`` for the network actions, radio by default) from
-    step ``at`` on. ``cut-radio`` puts it in state ``cut`` until ``heal-radio``, ``net-loss``
-    and ``bandwidth`` in ``shaped`` until ``net-heal`` (per network), ``pause`` in ``paused``
-    until ``unpause``, ``kill`` in ``killed`` until ``restart``; a heal of one target ends
-    nothing on another. ``<action>-failed`` says that the latest ``action`` on that target
-    was not done: it is dropped."""
-    def target(args: dict[str, Any]) -> tuple[str, str]:
-        return str(args.get("container", "")), str(args.get("network", "radio"))
-
-    notes = [(entry[0], entry[1], entry[2] if len(entry) > 2 else {}) for entry in net_faults]
-    done: list[tuple[int, str, dict[str, Any]]] = []
-    for at, action, args in notes:
-        if not action.endswith("-failed"):
-            done.append((at, action, args))
-            continue
-        tried = action.removesuffix("-failed")
-        for i in range(len(done) - 1, -1, -1):
-            if done[i][1] == tried and target(done[i][2]) == target(args):
-                del done[i]
-                break
-    in_force: set[tuple[str, str, str | None]] = set()
-    for at, action, args in done:
-        if at > step:
-            continue
-        container, network = target(args)
-        state = NET_FAULTS.get(action) or NET_HEALS.get(action)
-        if state is None:
-            continue
-        item = (container, state, network if state in _PER_NETWORK else None)
-        (in_force.add if action in NET_FAULTS else in_force.discard)(item)
-    return in_force
 
 
 def run_sim(body: str, radio: str, run_id: str, config: Path, out_dir: Path,
