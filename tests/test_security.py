@@ -373,18 +373,17 @@ def test_keys_of_a_secure_up_are_fresh_per_run_or_checked(tmp_path):
 def test_in_secure_mode_the_sim_grants_the_wanted_id_even_if_an_impostor_asked_first():
     """A join does not say who sent it; in secure mode only the certificate holder can act as
     a robot, so the id it wants is granted even if taken (plain mode: the lowest free one)."""
-    from types import SimpleNamespace
+    from swarmrt.runtime.roles.robot_ids import RobotIds
 
-    from swarmrt.runtime.roles.sim import Simulator
+    def ids(secure: bool) -> RobotIds:
+        ids = RobotIds(4, secure)
+        assert ids.join("impostor", 2) == 2
+        return ids
 
-    def sim(secure: bool) -> SimpleNamespace:
-        return SimpleNamespace(joined={"impostor": 2}, failed=set(), rejoining=set(), n=4,
-                               secure=secure)
-
-    assert Simulator._grant(sim(secure=True), 2) == 2
-    assert Simulator._grant(sim(secure=False), 2) == 0
-    assert Simulator._grant(sim(secure=True), -1) == 0
-    assert Simulator._grant(sim(secure=True), 9) == 0
+    assert ids(secure=True).grant(2) == 2
+    assert ids(secure=False).grant(2) == 0
+    assert ids(secure=True).grant(-1) == 0
+    assert ids(secure=True).grant(9) == 0
 
 
 def _router(*args: str, env: dict | None = None) -> subprocess.CompletedProcess[str]:

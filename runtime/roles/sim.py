@@ -4,8 +4,9 @@ Per step t it publishes every alive robot's observation and clock(t), then waits
 alive robot's command and for the plan and the swarm agents' ``done`` of step t, applies the
 commands, and records the step. Robots join by asking for an id; a robot whose process dies
 (its liveliness token vanishes) is marked failed and stays where it is; a restarted robot
-process may claim a failed id back. The outputs are written at the end, and a checkpoint of
-them every ``checkpoint_every`` steps, so a killed run leaves partial results.
+process may claim a failed id back (:mod:`.robot_ids`). The outputs are written at the end,
+and a checkpoint of them every ``checkpoint_every`` steps, so a killed run leaves partial
+results.
 
 The operator's commands (``swarmrt fault``) go to its desk (:mod:`.operator_desk`). Twice a
 second the sim publishes the run's ``status`` on ``admin/status`` (step, rate, R, swarms,
@@ -40,6 +41,7 @@ from swarmrt.runtime.episode.record import EpisodeRecord
 from swarmrt.runtime.progress import Progress
 from swarmrt.runtime.roles.checks import content_check, role_token
 from swarmrt.runtime.roles.operator_desk import OperatorDesk
+from swarmrt.runtime.roles.robot_ids import RobotIds
 from swarmrt.runtime.roles.status import STATUS_EVERY, LockstepBoard, progress_figures
 from swarmrt.sim.maps import resolve_env
 from swarmrt.sim.world import IDLE, World
@@ -76,7 +78,6 @@ class Simulator:
                            self.cfg.sensors)
         self.record = EpisodeRecord(self.grid.name, self.cfg.run.method, "distributed",
                                     self.cfg.run.seed, self.n, self.grid.n_explorable)
-        self.joined: dict[str, int] = {}
         self.robot_alive: set[int] = set()
         self.agents_alive: set[str] = set()
         self.system_alive = False
@@ -90,9 +91,7 @@ class Simulator:
         self.status_warned = False
         self.progress_begun = False
         self.role_stats: dict[str, Message] = {}
-        self.failed: set[int] = set()
-        self.rejoining: set[int] = set()
-        self.secure = node.bus.tls is not None
+        self.ids = RobotIds(self.n, secure=node.bus.tls is not None)
         self.stopping = False
         self.clock_step = -1
         self.roles = ({f"robot/{i}" for i in range(self.n)} | {"system"}
@@ -136,37 +135,13 @@ class Simulator:
         except BadKey as err:
             self.node.rejections.record("sim", codec.Rejected("schema", str(err)), key)
             return
-        rid = self.joined.get(msg["nonce"])
+        rid = self.ids.join(msg["nonce"], msg["want"])
         if rid is None:
-            rid = self._grant(msg["want"])
-            if rid is None:
-                refused = f"join {msg['nonce']} refused: all {self.n} robot ids are taken"
-                self.node.rejections.record("sim", codec.Rejected("sender", refused), key)
-                return
-            self.joined[msg["nonce"]] = rid
+            refused = f"join {msg['nonce']} refused: all {self.n} robot ids are taken"
+            self.node.rejections.record("sim", codec.Rejected("sender", refused), key)
+            return
         self.node.body_bus.publish(answer, codec.encode("join_ack", step=0, nonce=msg["nonce"],
                                                         robot=rid))
-
-    def _grant(self, want: int) -> int | None:
-        """An id for a joining robot process: the one it wants if free, else the lowest free
-        one; a failed robot's id is free (its body waits where it stopped). A failed robot
-        comes back at the first step boundary after the new process's token appears.
-
-        Secure mode: the id it wants, taken or not. Only the holder of that robot's
-        certificate can act as it (the router refuses its keys and its token to anyone
-        else), and a join does not say who sent it: an impostor that asked first must not
-        keep the real robot out."""
-        taken = set(self.joined.values()) - (self.failed - self.rejoining)
-        if 0 <= want < self.n and (want not in taken or self.secure):
-            choice = want
-        else:
-            free = [i for i in range(self.n) if i not in taken]
-            if not free:
-                return None
-            choice = free[0]
-        if choice in self.failed:
-            self.rejoining.add(choice)
-        return choice
 
     def _on_alive(self, key: str, alive: bool, link: str) -> None:
         """Robots count as alive by their body link; agents by their radio link. A token
@@ -456,9 +431,7 @@ class Simulator:
         self.node.wake()
 
     def _mark_failed(self, t: int) -> None:
-        for rid in sorted(self.rejoining & self.robot_alive):
-            self.rejoining.discard(rid)
-            self.failed.discard(rid)
+        for rid in self.ids.back(self.robot_alive):
             self.world.alive[0, rid] = True
             self._event("rejoin", -1, f"robot {rid} restarted and rejoined its body at "
                         f"step {t}")
@@ -468,7 +441,7 @@ class Simulator:
             self._issue(t, "failed", "robot", [f"robot/{rid}" for rid in gone])
         for rid in gone:
             self.world.fail(0, rid)
-            self.failed.add(rid)
+            self.ids.fail(rid)
             self._event("failed", -1, f"robot {rid}'s process is gone at step {t}; "
                         "it stays where it is")
 
@@ -674,7 +647,7 @@ class Simulator:
             rejected[role] = stats["rejected"].get(role, {})
         rec.extra.update({
             "links": links.as_dict(), "rejected": rejected, "partial": partial,
-            "failed_robots": sorted(self.failed), **self.lockstep(),
+            "failed_robots": sorted(self.ids.failed), **self.lockstep(),
             "wall_seconds": round(time.perf_counter() - self.started, 3),
             "started_at": round(self.started_at, 3),
             "steps_per_second": round(rec.steps / max(time.perf_counter() - self.started,
