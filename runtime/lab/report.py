@@ -673,15 +673,10 @@ DEFAULT_REPORT = Path("docs/study.md")
 """Where ``swarmrt report`` writes the page unless told (``--out``)."""
 
 
-def write_report(results: Path, out: Path = DEFAULT_REPORT) -> Path:
-    """Write the report of the study in ``results`` to ``out`` (figures in ``out``'s stem
-    folder beside it); returns ``out``."""
-    res = load_results(Path(results))
-    out = Path(out)
-    figs = out.with_suffix("")
-    s = res.study
-    pairs = all_comparisons(res)
-    rel = figs.name
+def draw_figures(res: Results, pairs: dict[tuple[str, str, str], dict[str, list[Comparison]]],
+                 figs: Path) -> list[tuple[str, str]]:
+    """Draw the report's figures into ``figs``; (file name, title) of each one drawn (a
+    figure with nothing to show is not drawn)."""
     plots = [("final_vs_loss.png", "Final exploration rate vs loss (no delay)",
               lambda p: figure_final_vs(res, "loss", p)),
              ("final_vs_delay.png", "Final exploration rate vs delay (no loss)",
@@ -702,6 +697,19 @@ def write_report(results: Path, out: Path = DEFAULT_REPORT) -> Path:
         draw(figs / name)
         if (figs / name).exists():
             drawn.append((name, title))
+    return drawn
+
+
+def write_report(results: Path, out: Path = DEFAULT_REPORT) -> Path:
+    """Write the report of the study in ``results`` to ``out`` (figures in ``out``'s stem
+    folder beside it); returns ``out``."""
+    res = load_results(Path(results))
+    out = Path(out)
+    figs = out.with_suffix("")
+    s = res.study
+    pairs = all_comparisons(res)
+    rel = figs.name
+    drawn = draw_figures(res, pairs, figs)
     lines = [
         "# The communication-constraint study",
         "",
