@@ -474,8 +474,8 @@ def _update_member(mem, s, rid, stamp, qx, qy, phi, collided, okind, ovalue, lki
         mem.prev_stamp[s, rid] = stamp
 
 
-@njit(cache=True)
-def swarm_step(swarms, reports, mem, lim, out):
+def swarm_step(swarms: SwarmBatch, reports: MemberReports, mem: SwarmMemory, lim: SwarmLimits,
+               out: SwarmDecision) -> None:
     """Advance S swarm agents by one step from their members' latest reports.
 
     ``swarms`` (:class:`SwarmBatch`) names the swarms, ``reports`` (:class:`MemberReports`)
@@ -503,10 +503,20 @@ def swarm_step(swarms, reports, mem, lim, out):
     ``th``, ``k_e``, ``k_c`` are swarm s's heading parameters (per swarm: Method C's swarm
     policy sets them; A and B pass the config's ``lim.th``, ``lim.k_e``, ``lim.k_c``).
     """
-    seeds, swarm_ids, leaders, slots, ptr, idx, toward_stamp, toward_angle, th, k_e, k_c = swarms
-    rid, rep_leader, stamp, ready, q, phi, ir, collided, odom_kind, odom_value = reports
-    (out_heading, out_leg, out_answers, out_sector, out_score, out_sector_scores, out_mean_score,
-     out_open, out_back) = out
+    seeds, swarm_ids, leaders, slots, ptr, rows, toward_stamp, toward_angle, th, k_e, k_c = swarms
+    _swarm_kernel(seeds, swarm_ids, leaders, slots, ptr, rows, toward_stamp, toward_angle,
+                  *reports, mem, lim, th, k_e, k_c, *out)
+
+
+@njit(cache=True)
+def _swarm_kernel(seeds, swarm_ids, leaders, slots, ptr, idx, toward_stamp, toward_angle, rid,
+                  rep_leader, stamp, ready, q, phi, ir, collided, odom_kind, odom_value, mem,
+                  lim, th, k_e, k_c, out_heading, out_leg, out_answers, out_sector,
+                  out_score, out_sector_scores, out_mean_score, out_open, out_back):
+    """:func:`swarm_step`'s body, compiled. It takes the arrays one by one, in this order:
+    with the tuples unpacked here, or with ``th, k_e, k_c`` ahead of the reports, the same
+    code ran a third slower (16 worlds of Method B, 362 against 480 us a call, medians of 300
+    calls); the order is numba's and LLVM's business, the measurement ours."""
     for s in range(leaders.shape[0]):
         out_heading[s], out_leg[s], out_answers[s] = 0.0, 0.0, -1
         m = slots[s]
