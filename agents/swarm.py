@@ -482,14 +482,14 @@ def swarm_step(swarms: SwarmBatch, reports: MemberReports, mem: SwarmMemory, lim
     holds the reports, ``out`` (:class:`SwarmDecision`) receives the commands and statistics.
     Swarm s keeps its memory in slot ``slots[s]``; its members' reports are the report-array
     rows ``rows[ptr[s]:ptr[s+1]]`` (in robot-id order). Rows whose robot follows another
-    leader (``rep_leader``) are in another frame and are skipped, and only fresh reports
+    leader (``reports.leader``) are in another frame and are skipped, and only fresh reports
     (newer than what the slot has seen) change the memory. ``toward_stamp[s]`` /
     ``toward_angle[s]`` are the plan's direction for the swarm (-1: none): the angle in the
-    leader's frame of its report of that stamp. ``out_answers[s]`` is the leader report stamp
-    the heading answers, or -1 (no decision); ``out_leg[s]`` the distance to drive, 0 to hold
-    until the swarm has gathered. Per-member outputs align with ``rows``; ``out_open[s]`` is
-    each mobility sector's openness (:func:`sector_openness`), ``out_back[s]`` the bearing of
-    the way the swarm came (NaN: it has not travelled ``trail_length`` yet).
+    leader's frame of its report of that stamp. ``out.answers[s]`` is the leader report stamp
+    the heading answers, or -1 (no decision); ``out.leg[s]`` the distance to drive, 0 to hold
+    until the swarm has gathered. Per-member outputs align with ``rows``; ``out.openness[s]``
+    is each mobility sector's openness (:func:`sector_openness`), ``out.back[s]`` the bearing
+    of the way the swarm came (NaN: it has not travelled ``trail_length`` yet).
 
     A ready leader is answered once per radio round trip: its ready report stamped one step
     after the one answered was sent before the leader could have seen the answer (our first
@@ -514,9 +514,10 @@ def _swarm_kernel(seeds, swarm_ids, leaders, slots, ptr, idx, toward_stamp, towa
                   lim, th, k_e, k_c, out_heading, out_leg, out_answers, out_sector,
                   out_score, out_sector_scores, out_mean_score, out_open, out_back):
     """:func:`swarm_step`'s body, compiled. It takes the arrays one by one, in this order:
-    with the tuples unpacked here, or with ``th, k_e, k_c`` ahead of the reports, the same
-    code ran a third slower (16 worlds of Method B, 362 against 480 us a call, medians of 300
-    calls); the order is numba's and LLVM's business, the measurement ours."""
+    taking the three tuples and unpacking them here, or taking ``th, k_e, k_c`` ahead of the
+    reports, the same code ran a third slower (16 worlds of Method B, 362 against 480 us a
+    call, medians of 300 calls); the order is numba's and LLVM's business, the measurement
+    ours."""
     for s in range(leaders.shape[0]):
         out_heading[s], out_leg[s], out_answers[s] = 0.0, 0.0, -1
         m = slots[s]

@@ -60,6 +60,8 @@ STATS_GRACE = 3.0
 """Seconds the sim waits, after the final clock, for the next role's counters."""
 MAX_COUNT = 2**63 - 1
 """A counter of a role's ``role_stats`` is an integer in [0, MAX_COUNT]."""
+
+
 class Simulator:
     """The sim role: world, joins, lockstep barrier, recording and outputs."""
 
