@@ -24,7 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from swarmrt.runtime.telemetry.sink import StepFrame, TelemetrySink
+from swarmrt.runtime.telemetry.frame import StepFrame
+from swarmrt.runtime.telemetry.sink import TelemetrySink
 
 ROBOTS = 20
 MAP_CELLS = 160

@@ -541,7 +541,7 @@ def test_cut_robot_is_alone_during_the_cut_and_in_a_swarm_after(scenario: Scenar
     heal (alone, then in a swarm); and the recorded swarm ids in run.rrd (none at the heal,
     one after the join)."""
     _ok(scenario)
-    from swarmrt.runtime.telemetry.sink import read_rrd
+    from swarmrt.runtime.telemetry.writer import read_rrd
 
     r = scenario.cut_robot
     events = _events(scenario)
@@ -579,7 +579,7 @@ def test_cut_robot_is_alone_during_the_cut_and_in_a_swarm_after(scenario: Scenar
 
 def test_every_fault_and_heal_is_an_event_in_csv_and_rrd(scenario: Scenario) -> None:
     _ok(scenario)
-    from swarmrt.runtime.telemetry.sink import read_rrd
+    from swarmrt.runtime.telemetry.writer import read_rrd
 
     events = _events(scenario)
     for action, robot in (("kill", None), ("restart", None), ("cut-radio", scenario.cut_robot),

@@ -376,7 +376,7 @@ def test_calibrate_on_a_tiny_budget_from_the_cli() -> None:
 def _headless_env(tmp_path: Path) -> dict[str, str]:
     """A private XDG config / data home with Rerun's analytics off (``rerun analytics
     disable`` there, as the screenshot module does)."""
-    from swarmrt.runtime.telemetry.sink import rerun_command
+    from swarmrt.runtime.telemetry.viewer import rerun_command
 
     config, data = tmp_path / "xdg-config", tmp_path / "xdg-data"
     env = {**os.environ, "XDG_CONFIG_HOME": str(config), "XDG_DATA_HOME": str(data)}
@@ -407,7 +407,8 @@ def _run_cli(tmp_path: Path, *argv: str, steps: int = 60) -> subprocess.Complete
 def test_rerun_connect_from_the_cli_streams_every_frame_to_the_viewer(tmp_path: Path) -> None:
     """A viewer that is already running (the venv's ``rerun``, on 127.0.0.1, saving what it
     gets, as deploy/README.md checked by hand) receives every step of ``--rerun connect``."""
-    from swarmrt.runtime.telemetry.sink import read_rrd, rerun_command
+    from swarmrt.runtime.telemetry.viewer import rerun_command
+    from swarmrt.runtime.telemetry.writer import read_rrd
 
     port, saved = _free_port(), tmp_path / "viewer.rrd"
     viewer = subprocess.Popen([*rerun_command(), "--bind", "127.0.0.1", "--port", str(port),
@@ -469,7 +470,7 @@ def test_rerun_web_from_the_cli_serves_the_viewer_while_it_runs(tmp_path: Path) 
 def test_rerun_spawn_from_the_cli(tmp_path: Path) -> None:
     """``--rerun spawn`` starts the venv's rerun viewer. Without a display (this machine) the
     viewer cannot open a window: the run says so in one line, and completes with its outputs."""
-    from swarmrt.runtime.telemetry.sink import rerun_command
+    from swarmrt.runtime.telemetry.viewer import rerun_command
 
     try:
         viewer = Path(rerun_command()[0])

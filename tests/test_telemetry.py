@@ -1,5 +1,5 @@
-"""Tests of the Rerun telemetry sink (runtime/telemetry/sink.py) and of rendering a recording
-to a PNG (runtime/telemetry/screenshot.py).
+"""Tests of the Rerun telemetry (runtime/telemetry/: frame, writer, viewer, sink) and of rendering
+a recording to a PNG (runtime/telemetry/screenshot.py).
 
 Every test keeps Rerun's analytics off (a private XDG config with `rerun analytics disable`) and
 every server a test starts listens on 127.0.0.1 only.
@@ -23,9 +23,10 @@ import pytest
 from conftest import HAS_VULKAN
 from PIL import Image
 
-from swarmrt.runtime.telemetry import screenshot
-from swarmrt.runtime.telemetry import sink as telemetry
-from swarmrt.runtime.telemetry.sink import StepFrame, TelemetrySink, read_rrd
+from swarmrt.runtime.telemetry import screenshot, viewer, writer
+from swarmrt.runtime.telemetry.frame import StepFrame
+from swarmrt.runtime.telemetry.sink import TelemetrySink
+from swarmrt.runtime.telemetry.writer import read_rrd
 
 RERUN_CLI = Path(sys.executable).with_name("rerun")
 STEPS = 50
@@ -302,11 +303,11 @@ def test_full_queue_drops_instead_of_blocking(
 ) -> None:
     written: list[int] = []
 
-    def slow_write(self: telemetry.RerunWriter, frames: list[StepFrame]) -> None:
+    def slow_write(self: writer.RerunWriter, frames: list[StepFrame]) -> None:
         time.sleep(0.05)
         written.extend(f.step for f in frames)
 
-    monkeypatch.setattr(telemetry.RerunWriter, "write_steps", slow_write)
+    monkeypatch.setattr(writer.RerunWriter, "write_steps", slow_write)
     sink = TelemetrySink("save", out_dir=tmp_path, queue_size=2)
     explorable = synthetic_map()[1]
     frames = [synthetic_frame(s, explorable) for s in range(100)]
@@ -385,7 +386,7 @@ def test_web_mode_binds_loopback_only(capsys: pytest.CaptureFixture[str]) -> Non
     assert sink.viewer_url is not None and sink.url is not None
     assert sink.viewer_url in capsys.readouterr().err
     web_port = int(sink.viewer_url.split(":")[2].split("/")[0])
-    grpc_port = telemetry._url_address(sink.url)[1]
+    grpc_port = viewer.url_address(sink.url)[1]
     assert wait_listening(web_port) == [LOOPBACK_HEX]
     assert wait_listening(grpc_port) == [LOOPBACK_HEX]
     stats = run_synthetic(sink)
@@ -395,7 +396,7 @@ def test_web_mode_binds_loopback_only(capsys: pytest.CaptureFixture[str]) -> Non
 
 def test_connect_survives_viewer_exit() -> None:
     server = TelemetrySink("web", bind="127.0.0.1")  # a real rerun server to connect to
-    assert wait_listening(telemetry._url_address(server.url)[1])
+    assert wait_listening(viewer.url_address(server.url)[1])
     sink = TelemetrySink("connect", url=server.url)
     explorable = synthetic_map()[1]
     for step in range(10):
@@ -475,12 +476,12 @@ def test_sink_rejects_bad_arguments(tmp_path: Path) -> None:
 
 
 def test_swarm_colours_are_stable_and_grey_when_alone() -> None:
-    colours = telemetry.swarm_colours(np.array([0, 3, -1, 3, 12]), np.array([1, 1, 1, 0, 1]))
-    assert (colours[0] == telemetry.SWARM_PALETTE[0]).all()
-    assert (colours[1] == telemetry.SWARM_PALETTE[3]).all()
-    assert (colours[2] == telemetry.ALONE_COLOUR).all()
-    assert (colours[3] == telemetry.DEAD_COLOUR).all()
-    assert (colours[4] == telemetry.SWARM_PALETTE[12 % len(telemetry.SWARM_PALETTE)]).all()
+    colours = writer.swarm_colours(np.array([0, 3, -1, 3, 12]), np.array([1, 1, 1, 0, 1]))
+    assert (colours[0] == writer.SWARM_PALETTE[0]).all()
+    assert (colours[1] == writer.SWARM_PALETTE[3]).all()
+    assert (colours[2] == writer.ALONE_COLOUR).all()
+    assert (colours[3] == writer.DEAD_COLOUR).all()
+    assert (colours[4] == writer.SWARM_PALETTE[12 % len(writer.SWARM_PALETTE)]).all()
 
 
 # ---- rendering a recording to a PNG (runtime/telemetry/screenshot.py) ------------------------
@@ -500,7 +501,7 @@ def test_render_rrd_draws_the_whole_run(saved_run: tuple[Path, dict], tmp_path: 
     image = np.asarray(Image.open(rendered.png).convert("RGB"))
     assert image.shape == (540, 960, 3)
     colours = {tuple(int(v) for v in c) for c in np.unique(image.reshape(-1, 3), axis=0)}
-    for _, name, rgba in telemetry.MAP_CLASSES:
+    for _, name, rgba in writer.MAP_CLASSES:
         if name != "unreachable":  # the synthetic map has no unreachable free cell
             assert rgba[:3] in colours, f"the map's {name} colour is not in the picture"
 

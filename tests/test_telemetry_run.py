@@ -13,7 +13,7 @@ import pytest
 from test_telemetry import blueprint_panels, panels_without_data, shown_entities
 
 from swarmrt.runtime.cli import main
-from swarmrt.runtime.telemetry.sink import read_rrd
+from swarmrt.runtime.telemetry.writer import read_rrd
 
 RERUN_CLI = Path(sys.executable).with_name("rerun")
 STEPS = 120

@@ -28,7 +28,7 @@ class TelemetryObserver:
         sink.log_map(grid.occupied, grid.explorable, grid.resolution)
 
     def __call__(self, t: int, world: World, rec: EpisodeRecord, links: dict) -> None:
-        from swarmrt.runtime.telemetry.sink import StepFrame
+        from swarmrt.runtime.telemetry.frame import StepFrame
 
         self._events(rec)
         if t % self.sink.decimation:

@@ -2,7 +2,7 @@
 
 The sim publishes a ``frame`` per step on ``telemetry/frame`` (robots, swarms, explored
 cells since the last frame, scalars) and an ``event`` on ``telemetry/event``; this process
-rebuilds :class:`swarmrt.runtime.telemetry.sink.StepFrame` from them and feeds the same sink the
+rebuilds :class:`swarmrt.runtime.telemetry.frame.StepFrame` from them and feeds the same sink the
 in-process modes use. It exits when the sim's final clock arrives or the sim is gone.
 """
 
@@ -56,7 +56,7 @@ class Bridge:
     def on_frame(self, key: str, payload: bytes) -> None:
         """Log one frame; a malformed one is a counted rejection (logged once, never raised,
         and it changes nothing: its explored cells are not kept)."""
-        from swarmrt.runtime.telemetry.sink import StepFrame
+        from swarmrt.runtime.telemetry.frame import StepFrame
 
         msg = self.rejections.decode("telemetry", key, payload, "frame")
         if msg is None:

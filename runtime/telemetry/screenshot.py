@@ -42,7 +42,7 @@ import pyarrow.compute as pc
 from rerun.chunk import RrdReader
 from rerun.experimental import ViewerClient, ViewerState
 
-from swarmrt.runtime.telemetry.sink import free_port, reachable, rerun_command
+from swarmrt.runtime.telemetry.viewer import free_port, reachable, rerun_command
 
 BIND = "127.0.0.1"
 DEFAULT_SIZE = (1600, 900)
