@@ -5,7 +5,7 @@ t (docs/design.md §4). A role process (or the in-process runner) feeds it; the 
 I/O and knows nothing of buses. Inside, each role calls the same compiled kernels as the
 batched fast path, on arrays of its own size, so all three modes compute the same numbers.
 
-Messages are plain maps with the fields of :mod:`swarmrt.runtime.bus.codec`'s schemas
+Messages are plain maps with the fields of :mod:`swarmrt.runtime.bus.messages`' schemas
 (``step`` first); ``None`` stands for "no reading" where the arrays use NaN.
 """
 

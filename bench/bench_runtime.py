@@ -177,7 +177,7 @@ CATEGORIES = [  # (name, any of these in the stack) - first match wins
     ("decisions (role kernels)", ("RobotRole.step", "SwarmAgentRole.step", "robot_step",
                                   "swarm_step", "SystemAgentRole.step")),
     ("receive: decode + check + store", ("Mailbox.handler", "Rejections.decode")),
-    ("encode + validate", ("codec.py",)),
+    ("encode + validate", ("codec.py", "typed.py", "reference.py")),
     ("publish (zenoh put)", ("ZenohBus.publish", "put (")),
     ("record + telemetry frame (sim)", ("_snapshot", "_telemetry", "frame_message",
                                         "explored_counts")),

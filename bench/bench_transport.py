@@ -34,7 +34,7 @@ BUS_PING, BUS_PONG = KEYS.report(0), KEYS.report(1)
 REPORT = dict(step=1, robot=0, swarm=0, leader=0, role=1, ready=False, pos=[0.1, 0.2],
               rel_heading=0.3, ir=None, collided=False, odom_kind=0, odom_value=0.05,
               contact=[3, 0.5])
-"""A realistic report (the fields of codec.SCHEMAS["report"])."""
+"""A realistic report (the fields of messages.SCHEMAS["report"])."""
 WARMUP = 200
 BLOCK = 100  # round trips per turn; raw and bus take turns so that load spikes hit both
 

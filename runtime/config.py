@@ -247,7 +247,7 @@ def from_dict(data: dict[str, Any], base: RunConfig | None = None) -> RunConfig:
 
 def _check_radio(cfg: RunConfig) -> None:
     """The geometry radio's link table (agents x places) must fit in the sim's clock."""
-    from swarmrt.runtime.bus.codec import MAX_LINKS
+    from swarmrt.runtime.bus.messages import MAX_LINKS
 
     if any("geometry" in r for r in cfg.impairment):
         size = (1 + cfg.system.swarm_agents) * (cfg.run.robots + 1)

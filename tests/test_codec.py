@@ -12,19 +12,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from swarmrt.runtime.bus import codec
-from swarmrt.runtime.bus.codec import (
-    DECODE_KINDS,
-    MAX_PAYLOAD,
-    SCHEMA_VERSION,
-    SCHEMAS,
-    Field,
-    Rejected,
-    Rejections,
-    decode,
-    encode,
-)
+from swarmrt.runtime.bus import codec, fields, messages
+from swarmrt.runtime.bus.codec import Rejections, decode, encode
+from swarmrt.runtime.bus.fields import DECODE_KINDS, MAX_PAYLOAD, SCHEMA_VERSION, Field, Rejected
 from swarmrt.runtime.bus.keys import ROUTES
+from swarmrt.runtime.bus.messages import SCHEMAS
 
 
 def strategy(f: Field) -> st.SearchStrategy[Any]:
@@ -123,8 +115,8 @@ def spec(payload: bytes) -> tuple[str, Any]:
             raise Expect("oversized")
         try:
             obj = msgpack.unpackb(payload, raw=False, strict_map_key=True,
-                                  max_str_len=codec.MAX_STR_BYTES, max_bin_len=MAX_PAYLOAD,
-                                  max_array_len=codec.MAX_ARRAY, max_map_len=codec.MAX_MAP,
+                                  max_str_len=fields.MAX_STR_BYTES, max_bin_len=MAX_PAYLOAD,
+                                  max_array_len=fields.MAX_ARRAY, max_map_len=fields.MAX_MAP,
                                   ext_hook=_no_ext)
         except Expect:
             raise
@@ -218,7 +210,7 @@ def _spec_json(x: Any, depth: int) -> Any:
         if not math.isfinite(x):
             raise Expect("nonfinite")
         return x
-    if depth >= codec.FREE_MAP_DEPTH:
+    if depth >= fields.FREE_MAP_DEPTH:
         raise Expect("range")
     if type(x) is dict:
         return _spec_free(x, depth + 1)
@@ -267,8 +259,8 @@ def test_every_route_message_has_a_schema() -> None:
 
 
 def test_optional_field_decodes_as_its_default(monkeypatch: pytest.MonkeyPatch) -> None:
-    schema = codec.Schema("probe", (codec.Int("step", 0, 10),
-                                    codec.Int("n", 0, 5, optional=True, default=3)))
+    schema = messages.Schema("probe", (fields.Int("step", 0, 10),
+                                    fields.Int("n", 0, 5, optional=True, default=3)))
     monkeypatch.setitem(SCHEMAS, "probe", schema)
     assert decode(raw({"v": SCHEMA_VERSION, "type": "probe", "step": 1}))["n"] == 3
     assert decode(encode("probe", step=1, n=4))["n"] == 4

@@ -26,7 +26,7 @@ from typing import Any
 
 import pytest
 
-from swarmrt.runtime.bus import codec
+from swarmrt.runtime.bus import codec, fields
 from swarmrt.runtime.bus.keys import Keys
 from swarmrt.runtime.bus.security import TlsFiles
 from swarmrt.runtime.bus.transport import ZenohBus
@@ -175,7 +175,7 @@ class Run:
     def _on_clock(self, _key: str, payload: bytes) -> None:
         try:
             step = codec.decode(payload, "clock")["step"]
-        except codec.Rejected:
+        except fields.Rejected:
             return
         with self.lock:
             if self.step < 0 or step == self.step + 1:  # the sim's, in order (not a fuzzer's)

@@ -34,7 +34,7 @@ from test_distributed import (
     small_config,
 )
 
-from swarmrt.runtime.bus import codec
+from swarmrt.runtime.bus import codec, fields
 
 pytestmark = pytest.mark.slow
 
@@ -75,7 +75,7 @@ class Listener:
         def on(_key: str, payload: bytes) -> None:
             try:
                 msg = codec.decode(payload, msg_type)
-            except codec.Rejected:
+            except fields.Rejected:
                 return
             with self.lock:
                 self.got.append(msg)

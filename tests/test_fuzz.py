@@ -30,9 +30,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from test_distributed import Run, no_tracebacks, run_inproc, small_config
 
-from swarmrt.runtime.bus import codec
+from swarmrt.runtime.bus import codec, fields
 from swarmrt.runtime.bus.codec import Rejections
 from swarmrt.runtime.bus.keys import Keys
+from swarmrt.runtime.bus.messages import MAX_STEP
 from swarmrt.runtime.bus.node import Mailbox
 from swarmrt.runtime.config import from_dict
 from swarmrt.runtime.roles.checks import CHECKED_TYPES, content_check
@@ -74,7 +75,7 @@ def valid(msg_type: str, step: int, ident: int = 0) -> dict:
         "fault": {"id": "fuzz", "action": "loss", "args": {"loss": 7.5}},
         "join": {"nonce": "fuzz", "want": ident},
     }
-    return {"v": codec.SCHEMA_VERSION, "type": msg_type, "step": step, **bodies[msg_type]}
+    return {"v": fields.SCHEMA_VERSION, "type": msg_type, "step": step, **bodies[msg_type]}
 
 
 def pack(body) -> bytes:
@@ -100,7 +101,7 @@ def crafted(msg_type: str, step: int, ident: int = 0) -> list[tuple[str, bytes]]
         ("schema", pack({**good, "extra": 1})),
         ("schema", pack({**good, "step": "twelve"})),
         ("range", pack({**good, "step": -3})),
-        ("oversized", pack({**good, "pad": "x" * 4000}) + b"\x00" * (codec.MAX_PAYLOAD + 1)),
+        ("oversized", pack({**good, "pad": "x" * 4000}) + b"\x00" * (fields.MAX_PAYLOAD + 1)),
     ]
     if msg_type in FLOAT_FIELD:
         for bad in (math.nan, math.inf, -math.inf):
@@ -112,7 +113,7 @@ def stamped(msg_type: str, now: int, ident: int = 0) -> list[tuple[str, bytes]]:
     """Valid messages stamped long ago and far ahead."""
     return [("stale", pack(valid(msg_type, 0, ident))),
             ("future", pack(valid(msg_type, now + 1000, ident))),
-            ("future", pack(valid(msg_type, codec.MAX_STEP, ident)))]
+            ("future", pack(valid(msg_type, MAX_STEP, ident)))]
 
 
 def randoms(rng: random.Random, msg_type: str, count: int) -> list[bytes]:
@@ -300,7 +301,7 @@ def test_every_role_counts_every_kind_it_was_sent(fuzzed):
         got = rejected.get(role, {})
         missing = kinds - {k for k, n in got.items() if n > 0}
         assert not missing, f"{role} did not count {sorted(missing)}: {got}"
-    assert all(set(got) <= set(codec.KINDS) for got in rejected.values())
+    assert all(set(got) <= set(fields.KINDS) for got in rejected.values())
     # the robots and agents all heard the same garbage clock
     assert {"stale", "future", "version", "oversized"} <= set(rejected["system"])
 
@@ -387,7 +388,7 @@ def test_content_check_rejects_each_crafted_id_problem():
     def decodes(payload: bytes) -> bool:
         try:
             codec.decode(payload)
-        except codec.Rejected:
+        except fields.Rejected:
             return False
         return True
 
@@ -412,6 +413,6 @@ def test_content_check_knows_every_bus_type_and_refuses_an_unknown_one():
 
 def test_crafted_garbage_covers_every_kind():
     kinds = {kind for _, _, kind, _ in garbage(KEYS, 40, random.Random(3)) if kind}
-    assert kinds == set(codec.KINDS)
+    assert kinds == set(fields.KINDS)
     for _, _, _, payload in garbage(KEYS, 40, random.Random(3)):
         assert isinstance(payload, bytes)

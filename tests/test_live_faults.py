@@ -35,7 +35,7 @@ from typing import Any
 import pytest
 from test_distributed import Run, rows, run_inproc, small_config
 
-from swarmrt.runtime.bus import codec
+from swarmrt.runtime.bus import codec, fields
 from swarmrt.runtime.cli import main
 
 pytestmark = pytest.mark.slow
@@ -150,7 +150,7 @@ class Answers:
     def _on_cmd(self, _key: str, payload: bytes) -> None:
         try:
             msg = codec.decode(payload, "swarm_cmd")
-        except codec.Rejected:
+        except fields.Rejected:
             return
         answer = (msg["swarm"], msg["answers"])
         if msg["answers"] >= 0:

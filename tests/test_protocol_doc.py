@@ -19,9 +19,9 @@ from pathlib import Path
 
 import pytest
 
-from swarmrt.runtime.bus import codec, protocol_doc
-from swarmrt.runtime.bus.codec import SCHEMAS
+from swarmrt.runtime.bus import fields, protocol_doc
 from swarmrt.runtime.bus.keys import ROUTES
+from swarmrt.runtime.bus.messages import SCHEMAS
 from swarmrt.runtime.bus.protocol_doc import (
     END,
     REGIONS,
@@ -246,7 +246,7 @@ def test_the_prose_covers_what_a_client_must_know() -> None:
                     "## Faults", "## Liveliness and failures", "## What a forged message can do"):
         assert section in head, section
     # every rejection kind, the limits and the size bounds the codec enforces
-    for kind in codec.KINDS:
+    for kind in fields.KINDS:
         assert f"`{kind}`" in head, kind
-    assert f"{codec.MAX_PAYLOAD // 1024} KiB" in head and str(codec.MAX_STR_BYTES) in head
-    assert str(codec.MAX_ARRAY) in head and str(codec.MAX_MAP) in head
+    assert f"{fields.MAX_PAYLOAD // 1024} KiB" in head and str(fields.MAX_STR_BYTES) in head
+    assert str(fields.MAX_ARRAY) in head and str(fields.MAX_MAP) in head

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from swarmrt.runtime.bus import codec
+from swarmrt.runtime.bus import codec, fields
 from swarmrt.runtime.cli import main
 
 pytestmark = pytest.mark.slow
@@ -167,7 +167,7 @@ def _garbage(rng: random.Random, keys, run_robots: int) -> list[tuple[str, bytes
     payloads = [
         bytes(rng.getrandbits(8) for _ in range(64)),
         pack(v=99), pack(type="nope"), pack(robot="one"), pack(pos=[math.nan, 0.0]),
-        pack(ir=math.inf), pack(extra=1), b"\x91" + b"\x00" * (codec.MAX_PAYLOAD + 10),
+        pack(ir=math.inf), pack(extra=1), b"\x91" + b"\x00" * (fields.MAX_PAYLOAD + 10),
         pack(robot=run_robots + 50), pack(step=10**6), pack(step=0),
     ]
     targets = [keys.report(1), keys.plan(), keys.swarm_cmd(0), keys.swarm_stats(0),

@@ -34,7 +34,7 @@ import zenoh
 from test_distributed import Run, no_tracebacks, run_inproc, small_config
 from test_fuzz import garbage, receivers_of, valid
 
-from swarmrt.runtime.bus import codec
+from swarmrt.runtime.bus import codec, fields
 from swarmrt.runtime.bus.keys import Keys
 from swarmrt.runtime.bus.security import identity, may_publish
 from swarmrt.runtime.bus.transport import zenoh_config
@@ -209,7 +209,7 @@ def test_only_what_the_rogue_may_publish_was_counted_and_robots_heard_nothing(ro
     idle = {f"swarm-agent/{k}" for k in range(POOL)} - {f"swarm-agent/{k}" for k in serving}
     for role, got in rejected.items():
         counted = {k for k, n in got.items() if n > 0}
-        assert counted <= set(codec.KINDS)
+        assert counted <= set(fields.KINDS)
         if role in idle:
             # an agent serving no swarm hears the reports only around decision steps
             assert counted <= reports, (role, sorted(reports), got)

@@ -27,7 +27,8 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 from swarmrt.runtime.bus import codec
-from swarmrt.runtime.bus.codec import Rejected, Rejections
+from swarmrt.runtime.bus.codec import Rejections
+from swarmrt.runtime.bus.fields import Rejected
 from swarmrt.runtime.bus.impairment import ImpairmentModel, LinkState, LinkStats
 from swarmrt.runtime.bus.inbox import Published, View, account, horizon
 from swarmrt.runtime.bus.keys import BadKey, Keys, link_class, parse

@@ -1,12 +1,12 @@
 """The generated regions of docs/protocol.md, and the check that the whole document names only
-keys the bus declares (keys.ROUTES) and tables that are current (keys.ROUTES, codec.SCHEMAS).
+keys the bus declares (keys.ROUTES) and tables that are current (keys.ROUTES, messages.SCHEMAS).
 
 docs/protocol.md is prose written by hand, with regions this module owns. A region is the lines
 between ``<!-- generated: NAME -->`` and ``<!-- end -->``, each marker a line of its own:
 
 - ``keys``: every key family of :data:`~swarmrt.runtime.bus.keys.ROUTES` (pattern, link class,
   publishers, subscribers, message type, meaning, the topics of a ``<topic>`` family);
-- ``messages``: every message type of :data:`~swarmrt.runtime.bus.codec.SCHEMAS` with every
+- ``messages``: every message type of :data:`~swarmrt.runtime.bus.messages.SCHEMAS` with every
   field, its type, range and meaning, and whether it may be absent (``optional``, with the
   value it then decodes as).
 
@@ -45,8 +45,9 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from swarmrt.runtime.bus.codec import SCHEMAS, Field
+from swarmrt.runtime.bus.fields import Field
 from swarmrt.runtime.bus.keys import ROUTES, Route
+from swarmrt.runtime.bus.messages import SCHEMAS
 from swarmrt.runtime.bus.security import roster
 
 DEFAULT_PATH = Path("docs/protocol.md")

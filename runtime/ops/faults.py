@@ -19,7 +19,7 @@ import time
 import uuid
 from typing import Any
 
-from swarmrt.runtime.bus import codec
+from swarmrt.runtime.bus import codec, fields
 from swarmrt.runtime.bus.keys import Keys
 from swarmrt.runtime.ops.live import OpsError, RunAddress, session
 
@@ -42,7 +42,7 @@ def command(address: RunAddress, action: str, args: dict[str, Any], topic: str =
     def on_answer(_key: str, data: bytes) -> None:
         try:
             msg = codec.decode(data, "fault_ack")
-        except codec.Rejected:
+        except fields.Rejected:
             return
         if msg["id"] == request:
             answers.append(msg)

@@ -9,7 +9,7 @@ parsed by :mod:`swarmrt.runtime.bus.keys`, and a bad one is counted, not convert
 
 from __future__ import annotations
 
-from swarmrt.runtime.bus import codec
+from swarmrt.runtime.bus import fields
 from swarmrt.runtime.bus.keys import BadKey, key_role
 from swarmrt.runtime.bus.node import Check, Message, Node
 
@@ -132,12 +132,12 @@ def role_token(node: Node, key: str, alive: bool,
         kind, number = key_role(node.keys, key, "alive")
     except BadKey as err:
         if alive:
-            node.rejections.record(node.name, codec.Rejected("sender", str(err)), key)
+            node.rejections.record(node.name, fields.Rejected("sender", str(err)), key)
         return None
     if number is not None and kind in limits and number >= limits[kind]:
         if alive:
             why = f"token of {kind}/{number}: the run has {limits[kind]} ({kind} 0..)"
-            node.rejections.record(node.name, codec.Rejected("sender", why), key)
+            node.rejections.record(node.name, fields.Rejected("sender", why), key)
         return None
     return kind, number
 

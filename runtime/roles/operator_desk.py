@@ -21,7 +21,7 @@ from typing import Any, NamedTuple
 
 import msgpack
 
-from swarmrt.runtime.bus import codec
+from swarmrt.runtime.bus import codec, fields, messages
 from swarmrt.runtime.bus.keys import BadKey
 from swarmrt.runtime.bus.node import Message, Node
 
@@ -92,7 +92,7 @@ class OperatorDesk:
         try:
             answer_key = self.node.keys.fault_ack(msg["id"])
         except BadKey as err:
-            self.node.rejections.record("sim", codec.Rejected("schema", str(err)), key)
+            self.node.rejections.record("sim", fields.Rejected("schema", str(err)), key)
             return
         answer = self.acks.get(msg["id"])
         if answer is None:
@@ -126,7 +126,7 @@ class OperatorDesk:
         rules, size = [], 0
         for rule in json.loads(json.dumps(self.node.model.describe())):
             size += len(msgpack.packb(rule))
-            if size > RULES_BUDGET or len(rules) >= codec.MAX_RULES:
+            if size > RULES_BUDGET or len(rules) >= messages.MAX_RULES:
                 break
             rules.append(rule)
         return rules
@@ -148,7 +148,7 @@ class OperatorDesk:
         else:
             from_step, reason = self._apply_fault(action, dict(msg["args"]))
             if reason:
-                self.node.rejections.record("sim", codec.Rejected("schema", reason), key)
+                self.node.rejections.record("sim", fields.Rejected("schema", reason), key)
         return codec.encode("fault_ack", step=max(clock, 0), id=msg["id"], action=action,
                             accepted=not reason, from_step=from_step if not reason else -1,
                             reason=reason[:256], rules=self.rules())
@@ -164,9 +164,9 @@ class OperatorDesk:
         duration = args.pop("duration", None)
         if duration is not None:
             if isinstance(duration, bool) or not isinstance(duration, int) or \
-                    not 0 < duration <= codec.MAX_STEP - step:
+                    not 0 < duration <= messages.MAX_STEP - step:
                 return -1, (f"fault duration {duration!r}: expected steps, an integer in "
-                            f"[1, {codec.MAX_STEP - step}]")
+                            f"[1, {messages.MAX_STEP - step}]")
             args["to_step"] = step + duration
         if len(self.faults) >= MAX_FAULTS:
             return -1, (f"this run has had its {MAX_FAULTS} live faults (every clock carries "

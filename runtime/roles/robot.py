@@ -13,7 +13,7 @@ import uuid
 from pathlib import Path
 
 from swarmrt.agents.roles import RobotRole, belief, initial_plan
-from swarmrt.runtime.bus import codec
+from swarmrt.runtime.bus import codec, fields
 from swarmrt.runtime.bus.node import Message, Node, SimGone
 from swarmrt.runtime.roles.base import load_run_config, lockstep, wait_body
 from swarmrt.runtime.roles.checks import content_check
@@ -35,7 +35,7 @@ def join(node_endpoint: str, run_id: str, cfg, want: int | None, insist: bool = 
     def on_ack(key: str, payload: bytes) -> None:
         try:
             msg = codec.decode(payload, "join_ack")
-        except codec.Rejected as err:
+        except fields.Rejected as err:
             log.warning("join: ignoring an answer on %s: %s", key, err)
             return
         if msg["nonce"] == nonce and msg["robot"] < cfg.run.robots:

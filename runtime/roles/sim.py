@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from swarmrt.agents.roles import initial_plan, plan_beliefs
-from swarmrt.runtime.bus import codec
+from swarmrt.runtime.bus import codec, fields
 from swarmrt.runtime.bus.impairment import EVENTS, LinkStats, geometry_link_state
 from swarmrt.runtime.bus.keys import LINK_CLASSES, BadKey, key_role
 from swarmrt.runtime.bus.node import Message, Node, stamp_problem
@@ -135,12 +135,12 @@ class Simulator:
         try:
             answer = self.node.keys.join_ack(msg["nonce"])
         except BadKey as err:
-            self.node.rejections.record("sim", codec.Rejected("schema", str(err)), key)
+            self.node.rejections.record("sim", fields.Rejected("schema", str(err)), key)
             return
         rid = self.ids.join(msg["nonce"], msg["want"])
         if rid is None:
             refused = f"join {msg['nonce']} refused: all {self.n} robot ids are taken"
-            self.node.rejections.record("sim", codec.Rejected("sender", refused), key)
+            self.node.rejections.record("sim", fields.Rejected("sender", refused), key)
             return
         self.node.body_bus.publish(answer, codec.encode("join_ack", step=0, nonce=msg["nonce"],
                                                         robot=rid))
@@ -227,7 +227,7 @@ class Simulator:
                    or self._stamp_problem(msg) or counters_problem(msg))
         if problem:
             kind, _, detail = problem.partition(":")
-            self.node.rejections.record("sim", codec.Rejected(kind, detail.strip()), key)
+            self.node.rejections.record("sim", fields.Rejected(kind, detail.strip()), key)
             return
         self.role_stats[msg["role"]] = msg
 
@@ -255,7 +255,7 @@ class Simulator:
         status = self.status()
         try:
             payload = codec.encode("status", **status)
-        except codec.Rejected as err:  # e.g. a run too large for one message
+        except fields.Rejected as err:  # e.g. a run too large for one message
             if not self.status_warned:
                 log.warning("sim: no status published: %s", err)
             self.status_warned = True
@@ -373,7 +373,7 @@ class Simulator:
                    or self._stamp_problem(msg, step=0))
         if problem:
             kind, _, detail = problem.partition(":")
-            self.node.rejections.record("sim", codec.Rejected(kind, detail.strip()), key)
+            self.node.rejections.record("sim", fields.Rejected(kind, detail.strip()), key)
             return
         self.answers.setdefault(msg["round"], {}).setdefault(msg["role"], set()).update(
             msg["links"])
@@ -689,7 +689,7 @@ def counters_problem(msg: Message) -> str | None:
         if not isinstance(kinds, dict):
             return f"schema: rejected.{role}: expected a map of kind to count"
         for kind, n in kinds.items():
-            if kind not in codec.KINDS:
+            if kind not in fields.KINDS:
                 return f"schema: rejected.{role}.{kind}: not a rejection kind"
             problem = count_problem(f"rejected.{role}.{kind}", n)
             if problem:

@@ -16,7 +16,7 @@ from collections import deque
 from collections.abc import Iterable
 from typing import Any
 
-from swarmrt.runtime.bus import codec
+from swarmrt.runtime.bus import codec, fields
 
 STATUS_EVERY = 0.5
 """Seconds between two status messages of the sim."""
@@ -100,7 +100,7 @@ class StatusWatch:
     def _on_status(self, _key: str, payload: bytes) -> None:
         try:
             msg = codec.decode(payload, "status")
-        except codec.Rejected:
+        except fields.Rejected:
             return
         with self._lock:
             self._latest = msg

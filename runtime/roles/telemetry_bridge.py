@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from swarmrt.runtime.bus import codec
+from swarmrt.runtime.bus import codec, fields
 from swarmrt.runtime.episode.record import EpisodeRecord
 from swarmrt.sim.world import World
 
@@ -34,7 +34,7 @@ def frame_message(t: int, dt: float, world: World, rec: EpisodeRecord, links: di
                         positions=world.pos[0].ravel().tolist(),
                         headings=world.heading[0].tolist(), swarm_ids=swarm_ids.tolist(),
                         leaders=rec.leaders[-1].tolist(), alive=world.alive[0].tolist(),
-                        explored=new_cells[: codec.MAX_ARRAY], scalars=scalars)
+                        explored=new_cells[: fields.MAX_ARRAY], scalars=scalars)
 
 
 def event_message(event: dict[str, Any]) -> bytes:
@@ -65,7 +65,7 @@ class Bridge:
         for name, value in msg["scalars"].items():
             # the schema's free map carries any JSON-like value: only a number is a scalar
             if isinstance(value, bool) or not isinstance(value, int | float):
-                self.rejections.record("telemetry", codec.Rejected(
+                self.rejections.record("telemetry", fields.Rejected(
                     "schema", f"frame.scalars.{name}: expected a number, got "
                               f"{type(value).__name__}"), key)
                 return
@@ -85,7 +85,7 @@ class Bridge:
                               is_leader=msg["leaders"], alive=msg["alive"], explored=explored,
                               scalars=scalars)
         except ValueError as err:
-            self.rejections.record("telemetry", codec.Rejected("schema", str(err)), key)
+            self.rejections.record("telemetry", fields.Rejected("schema", str(err)), key)
             return
         self.mask = mask
         self.sink.log_step(frame)
