@@ -447,6 +447,9 @@ def test_nested_errors_name_their_path() -> None:
 
 def test_free_map_rejects_nonfinite_and_too_deep_values() -> None:
     assert kind_of(raw(valid_map("fault", args={"loss": math.nan}))) == "nonfinite"
+    with pytest.raises(Rejected, match="does not fit in 64 bits") as err:  # was OverflowError
+        encode("fault", step=0, id="r1", action="delay", args={"delay": 2**70})
+    assert err.value.kind == "range"
     assert kind_of(raw(valid_map("fault", args={"a": [[[[[1]]]]]}))) == "range"
     args = {"loss": 0.4, "between": [["robot/1", "robot/2"], "system"]}
     assert decode(encode("fault", step=3, id="r1", action="loss", args=args))["args"] == args

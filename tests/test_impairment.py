@@ -236,6 +236,16 @@ def test_live_partition_and_jitter_faults() -> None:
     ({"loss": 0.1, "between": ["system"]}, "impairment.between"),
     ({"loss": 0.1, "between": ["system", "robot/1"], "to": "system"}, "impairment.to"),
     ({"loss": 0.1, "to": ["robot/x"]}, r"impairment.to\[0\]"),
+    # ids spelt as no endpoint is named, and keys no radio key has: such a rule would never act
+    ({"loss": 0.1, "to": ["robot/01"]}, r"impairment.to\[0\]: unknown endpoint"),
+    ({"loss": 0.1, "to": ["robot/\u00b2"]}, r"impairment.to\[0\]: unknown endpoint"),
+    ({"loss": 0.1, "from": ["swarm-agent/1/2"]}, r"impairment.from\[0\]: unknown endpoint"),
+    ({"loss": 0.1, "keys": ["radio/robot/1/reprot"]}, r"impairment.keys\[0\].*matches no"),
+    ({"loss": 0.1, "keys": ["radio/foo"]}, r"impairment.keys\[0\].*matches no"),
+    # a delay beyond the step range wrapped round in the compiled table: visible at once
+    ({"delay": 2**63}, r"impairment.delay: expected an integer in \[0, 2147483647\]"),
+    ({"jitter": 10**30}, "impairment.jitter"),
+    ({"loss": 0.1, "to_step": 2**63 - 1}, "impairment.to_step"),
     ({"loss": 0.1, "from": []}, "impairment.from"),
     ({"partition": False}, "impairment.partition"),
     ({"burst": {"p_good_to_bad": 0.1}}, "impairment.burst.p_bad_to_good"),
@@ -254,6 +264,17 @@ def test_live_partition_and_jitter_faults() -> None:
 def test_config_errors_name_the_key(cfg: dict, where: str) -> None:
     with pytest.raises(ConfigError, match=where):
         parse_rule(cfg)
+
+
+@pytest.mark.parametrize("keys", ["radio/robot/7/report", "**/plan", "radio/*/*/cmd", "**",
+                                  "radio/swarm/3/**"])
+def test_key_patterns_that_match_a_radio_key_are_accepted(keys: str) -> None:
+    assert parse_rule({"loss": 0.1, "keys": keys}).keys == (keys,)
+
+
+def test_the_largest_delay_a_rule_may_have_keeps_the_copy_invisible() -> None:
+    model = ImpairmentModel.from_config(1, [{"delay": 2**31 - 1}, {"delay": 2**31 - 1}])
+    assert model.visible_from(K.plan(), "robot/1", 5) == 5 + 1 + 2 * (2**31 - 1)
 
 
 def test_rule_lists_are_indexed_in_errors_and_round_trip_through_describe() -> None:

@@ -18,6 +18,8 @@ MAX_STR_BYTES = 4096
 MAX_ARRAY = 16384
 MAX_MAP = 1024
 FREE_MAP_DEPTH = 4
+MSGPACK_INTS = (-(2**63), 2**64 - 1)
+"""The integers msgpack can carry (int64 and uint64): a free-map integer outside is refused."""
 
 FIELD_KINDS = ("int", "float", "bool", "str", "list", "tuple", "map", "free")
 DECODE_KINDS = ("oversized", "malformed", "version", "type", "schema", "nonfinite", "range")

@@ -82,11 +82,14 @@ from swarmrt.runtime.bus.keys import (
     LINK_CLASSES,
     BadKey,
     check_expr,
+    is_id,
     key_matches,
     link_class,
+    matches_a_radio_key,
     radio_endpoint,
     relative,
 )
+from swarmrt.runtime.bus.messages import MAX_STEP
 from swarmrt.sim.jit import njit
 from swarmrt.sim.radio import RadioChannel, link_table
 from swarmrt.sim.rng import Stream, key_id, uniform_at
@@ -228,9 +231,12 @@ def _in_group(patterns: Sequence[str], name: str) -> bool:
 
 
 def _int(cfg: Mapping[str, Any], name: str, where: str, lo: int = 0) -> int:
+    """A step count or step number: an integer in [lo, MAX_STEP] (bounded so that sums of delays
+    stay far inside the int64 the compiled rule table computes in)."""
     value = cfg[name]
-    if isinstance(value, bool) or not isinstance(value, int) or value < lo:
-        raise ConfigError(f"{where}.{name}: expected an integer >= {lo}, got {value!r}")
+    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= MAX_STEP:
+        raise ConfigError(f"{where}.{name}: expected an integer in [{lo}, {MAX_STEP}], "
+                          f"got {value!r}")
     return value
 
 
@@ -265,8 +271,8 @@ def _endpoints(value: Any, where: str) -> tuple[str, ...]:
         _pattern(name, f"{where}[{i}]", ("robot", "swarm-agent", "system", "*", "**"),
                  "an endpoint", _ENDPOINT_HELP)
         chunks = name.split("/")
-        bad_id = len(chunks) > 1 and chunks[0] != "**" and not (
-            chunks[1] in ("*", "**") or chunks[1].isdigit())
+        bad_id = chunks[0] in ("robot", "swarm-agent") and not (
+            len(chunks) == 2 and (chunks[1] in ("*", "**") or is_id(chunks[1])))
         if bad_id or (chunks[0] == "system" and len(chunks) > 1):
             raise ConfigError(f"{where}[{i}]: unknown endpoint {name!r}; {_ENDPOINT_HELP}")
         out.append(name)
@@ -274,9 +280,16 @@ def _endpoints(value: Any, where: str) -> tuple[str, ...]:
 
 
 def _key_patterns(value: Any, where: str) -> tuple[str, ...]:
-    help_ = "patterns are radio keys below swarmrt/<run>/, e.g. radio/robot/*/report"
-    return tuple(_pattern(p, f"{where}[{i}]", ("radio", "*", "**"), "a radio key", help_)
-                 for i, p in enumerate(_names(value, where)))
+    help_ = ("patterns are radio keys below swarmrt/<run>/: radio/robot/<id>/report, "
+             "radio/swarm/<swarm>/cmd, radio/swarm/<swarm>/stats, radio/system/plan "
+             "(wildcards * and **)")
+    out = []
+    for i, p in enumerate(_names(value, where)):
+        _pattern(p, f"{where}[{i}]", ("radio", "*", "**"), "a radio key", help_)
+        if not matches_a_radio_key(p):
+            raise ConfigError(f"{where}[{i}]: {p!r} matches no radio key; {help_}")
+        out.append(p)
+    return tuple(out)
 
 
 def _burst(value: Any, where: str) -> GilbertElliott:

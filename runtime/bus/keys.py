@@ -438,6 +438,21 @@ def check_expr(expr: str) -> list[str]:
     return chunks
 
 
+def is_id(text: str) -> bool:
+    """Whether ``text`` is an id as keys and endpoint names spell it (digits, no leading zero)."""
+    return _INT_RE.match(text) is not None
+
+
+def matches_a_radio_key(expr: str) -> bool:
+    """Whether key expression ``expr`` (below ``swarmrt/<run>/``) matches at least one radio key.
+
+    A wildcard matches an id whatever its value, so trying id 0 and every id ``expr`` spells
+    out tries every way it can match."""
+    ids = {"0", *(chunk for chunk in check_expr(expr) if is_id(chunk))}
+    return any(key_matches(expr, re.sub(r"<[a-z]+>", ident, route.pattern))
+               for route in ROUTES.values() if route.link == "radio" for ident in ids)
+
+
 @lru_cache(maxsize=65536)
 def key_matches(expr: str, key: str) -> bool:
     """Whether concrete ``key`` matches key expression ``expr`` (Zenoh semantics).

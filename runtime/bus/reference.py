@@ -21,6 +21,7 @@ import numpy as np
 from swarmrt.runtime.bus.fields import (
     FREE_MAP_DEPTH,
     MAX_STR_BYTES,
+    MSGPACK_INTS,
     Field,
     type_name,
 )
@@ -216,6 +217,8 @@ def _free_value(value: Any, depth: int) -> Any:
             raise Invalid("range", f"string of {len(value)} characters")
         return value
     if isinstance(value, numbers.Integral) and not isinstance(value, np.bool_):
+        if not MSGPACK_INTS[0] <= int(value) <= MSGPACK_INTS[1]:
+            raise Invalid("range", f"integer {int(value)} does not fit in 64 bits")
         return int(value)
     if isinstance(value, numbers.Real):
         return _ANY_FLOAT(value)

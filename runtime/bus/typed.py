@@ -22,6 +22,7 @@ from swarmrt.runtime.bus.fields import (
     MAX_ARRAY,
     MAX_MAP,
     MAX_STR_BYTES,
+    MSGPACK_INTS,
     SCHEMA_VERSION,
     Field,
     type_name,
@@ -45,7 +46,11 @@ def _bounded(base: type, f: Field) -> Any:
 def _plain_value(value: Any, depth: int) -> None:
     """Refuse a free-map value unless the reference path surely accepts it unchanged."""
     t = type(value)
-    if value is None or t is bool or t is int:
+    if value is None or t is bool:
+        return
+    if t is int:
+        if not MSGPACK_INTS[0] <= value <= MSGPACK_INTS[1]:
+            raise _Refused
         return
     if t is float:
         if not math.isfinite(value):
