@@ -74,7 +74,8 @@ def plan_beliefs(plan: Message, n_robots: int) -> tuple[np.ndarray, np.ndarray]:
     leaders = np.zeros(n_robots, dtype=bool)
     for entry in plan["swarms"]:
         swarm_ids[np.asarray(entry["members"], dtype=np.int64)] = entry["swarm"]
-        leaders[entry["leader"]] = True
+        if entry["leader"] >= 0:  # -1 (none) would index the last robot
+            leaders[entry["leader"]] = True
     return swarm_ids, leaders
 
 

@@ -104,7 +104,7 @@ def test_genuine_role_stats_are_kept_and_summed(sim):
 
 def big_plan(swarms: int) -> bytes:
     return codec.encode("plan", step=0, events=[], thresholds=None, swarms=[
-        {"swarm": s, "leader": -1, "members": [], "agent": 0} for s in range(swarms)])
+        {"swarm": s, "leader": s, "members": [s], "agent": 0} for s in range(swarms)])
 
 
 def test_a_plan_of_more_swarms_than_swarm_agents_is_refused():
@@ -377,3 +377,26 @@ def test_a_swarm_agent_refuses_a_plan_naming_robots_the_run_does_not_have(agent_
                                        thresholds=None))
     assert rejected(agent_node, "swarm-agent/0") == {"sender": 3}
     assert agent_node.mail.store.get(K.plan(), {}) == {}
+
+
+@pytest.mark.parametrize("swarms, problem", [
+    ([{"swarm": 0, "leader": -1, "members": [0, 1], "agent": 0}], "leader -1 is not a member"),
+    ([{"swarm": 0, "leader": 2, "members": [0, 1], "agent": 0}], "leader 2 is not a member"),
+    ([{"swarm": 0, "leader": 0, "members": [0, 1], "agent": 0},
+      {"swarm": 1, "leader": 2, "members": [1, 2], "agent": 1}], "robot 1 in two swarms"),
+])
+def test_a_plan_with_a_leader_outside_its_swarm_or_a_robot_in_two_swarms_is_refused(
+        swarms, problem):
+    """A leader of -1 used to mark the last robot as a leader in the sim's record."""
+    check = content_check("plan", from_dict(small_config(robots=4)))
+    msg = codec.decode(codec.encode("plan", step=0, swarms=swarms, events=[], thresholds=None))
+    found = check(K.plan(), msg)
+    assert found.startswith("schema: ") and problem in found, found
+
+
+def test_plan_beliefs_mark_no_leader_for_a_swarm_without_one():
+    from swarmrt.agents.roles import plan_beliefs
+
+    plan = {"swarms": [{"swarm": 3, "leader": -1, "members": [0, 1]}]}
+    swarm_ids, leaders = plan_beliefs(plan, 4)
+    assert swarm_ids.tolist() == [3, 3, -1, -1] and not leaders.any()

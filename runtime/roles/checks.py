@@ -88,9 +88,18 @@ class _RunLimits:
         sids = [e["swarm"] for e in msg["swarms"]]
         if len(set(sids)) != len(sids):
             return "schema: a swarm listed twice in the plan"
+        placed: set[int] = set()
         for e in msg["swarms"]:
             problem = self.unknown("a plan's leader", [e["leader"]], True) or \
                 self.unknown("a plan's members", e["members"])
+            # the system agent keeps each leader among its swarm's members and each robot in
+            # one swarm; a plan that breaks either would make robots follow no one, or two
+            if problem is None and e["leader"] not in e["members"]:
+                problem = f"schema: swarm {e['swarm']}'s leader {e['leader']} is not a member"
+            if problem is None and not placed.isdisjoint(e["members"]):
+                problem = (f"schema: robot {min(placed.intersection(e['members']))} in two "
+                           f"swarms of the plan")
+            placed.update(e["members"])
             if problem is None and not 0 <= e["agent"] < self.pool:
                 problem = f"sender: unknown pool agent {e['agent']} (the pool has {self.pool})"
             if problem is not None:
