@@ -93,7 +93,8 @@ class Simulator:
         self.status_warned = False
         self.progress_begun = False
         self.role_stats: dict[str, Message] = {}
-        self.ids = RobotIds(self.n, secure=node.bus.tls is not None)
+        self.ids = RobotIds(self.n, secure=node.bus.tls is not None,
+                            claim_timeout=self.cfg.runtime.ready_timeout)
         self.stopping = False
         self.clock_step = -1
         self.roles = ({f"robot/{i}" for i in range(self.n)} | {"system"}
