@@ -34,6 +34,9 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
+import os
+import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
@@ -205,10 +208,11 @@ def policy_identity(file: str | Path = "") -> dict[str, Any]:
     path = Path(file) if file else SHIPPED
     try:
         digest = hashlib.sha256(path.read_bytes()).hexdigest()
-        with np.load(path, allow_pickle=False) as data:
-            meta = json.loads(str(data["meta"])) if "meta" in data.files else {}
-    except (OSError, ValueError, KeyError) as err:
+        meta = _read_meta(_read_arrays(path), path, required=False)
+    except OSError as err:
         return {"file": str(path), "error": f"cannot be read: {err}"}
+    except PolicyError as err:
+        return {"file": str(path), "error": str(err)}
     trained = {k: meta[k] for k in ("trained_on", "episodes", "env_steps", "seconds")
                if k in meta}
     return {"file": str(path), "shipped": path == SHIPPED, "sha256": digest, **trained}
@@ -231,8 +235,15 @@ def save_policy(path: str | Path, actors: dict[str, dict[str, Any]], meta: dict[
         arrays[f"{level}/features"] = np.array(list(a["features"]))
     arrays["system/kind"] = np.array(actors["system"].get("kind", "thresholds"))
     path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("wb") as f:
-        np.savez_compressed(f, **arrays)
+    # a temporary file beside it, renamed: a reader (or a killed writer) never sees half a file
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with tmp.open("wb") as f:
+            np.savez_compressed(f, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     return path
 
 
@@ -240,35 +251,72 @@ def load_policy(path: str | Path, system_features: tuple[str, ...],
                 swarm_features: tuple[str, ...]) -> Policy:
     """Read a policy file and check it was trained on these features."""
     path = Path(path)
-    try:
-        data = np.load(path, allow_pickle=False)
-    except FileNotFoundError:
+    if not path.exists():
         raise PolicyError(f"policy file {path} does not exist: train one with `swarmrt train "
                           f"--config experiments/method_c.toml`, or name another in "
-                          f"[policy] file") from None
-    except (OSError, ValueError) as err:
-        raise PolicyError(f"policy file {path} cannot be read as .npz: {err}") from None
-    with data:
-        if "format" not in data.files or str(data["format"]) != FORMAT:
-            raise PolicyError(f"policy file {path} is not a {FORMAT} file")
-        expected = {"system": system_features, "swarm": swarm_features}
-        actors = {level: _actor(data, level, expected[level], path) for level in LEVELS}
-        meta = json.loads(str(data["meta"]))
+                          f"[policy] file")
+    data = _read_arrays(path)
+    if "format" not in data or str(data["format"]) != FORMAT:
+        raise PolicyError(f"policy file {path} is not a {FORMAT} file")
+    meta = _read_meta(data, path, required=True)
+    expected = {"system": system_features, "swarm": swarm_features}
+    actors = {level: _actor(data, level, expected[level], path) for level in LEVELS}
     return Policy(actors["system"], actors["swarm"], meta)
 
 
-def _actor(data: Any, level: str, features: tuple[str, ...], path: Path) -> Actor:
+_UNREADABLE = (KeyError, ValueError, OSError, zipfile.BadZipFile, zlib.error, EOFError,
+               TypeError)
+"""What numpy raises on a damaged .npz: a cut zip, a bad member, a pickle, an .npy."""
+
+
+def _read_arrays(path: Path) -> dict[str, np.ndarray]:
+    """Every array of an .npz, read in full (a damaged member fails here, not later)."""
+    try:
+        data = np.load(path, allow_pickle=False)
+        if not isinstance(data, np.lib.npyio.NpzFile):
+            raise TypeError(f"it holds one {type(data).__name__} (.npy), not an archive")
+        with data:
+            return {name: data[name] for name in data.files}
+    except FileNotFoundError:
+        raise
+    except _UNREADABLE as err:
+        raise PolicyError(f"policy file {path} cannot be read as .npz "
+                          f"({type(err).__name__}: {err})") from None
+
+
+def _read_meta(data: dict[str, np.ndarray], path: Path, required: bool) -> dict[str, Any]:
+    """The ``meta`` member: a JSON object (how the policy was trained)."""
+    if "meta" not in data:
+        if required:
+            raise PolicyError(f"policy file {path} lacks meta")
+        return {}
+    try:
+        meta = json.loads(str(data["meta"]))
+    except ValueError as err:
+        raise PolicyError(f"policy file {path}: its meta is not JSON ({err})") from None
+    if not isinstance(meta, dict):
+        raise PolicyError(f"policy file {path}: its meta must be a JSON object, got "
+                          f"{type(meta).__name__}")
+    return meta
+
+
+def _actor(data: dict[str, np.ndarray], level: str, features: tuple[str, ...], path: Path
+           ) -> Actor:
     try:
         weights = tuple(data[f"{level}/w{i}"].astype(np.float64) for i in range(3))
         biases = tuple(data[f"{level}/b{i}"].astype(np.float64) for i in range(3))
-        low, high = data[f"{level}/low"], data[f"{level}/high"]
+        low = data[f"{level}/low"].astype(np.float64)
+        high = data[f"{level}/high"].astype(np.float64)
         names = tuple(str(x) for x in data[f"{level}/features"])
     except KeyError as err:
         raise PolicyError(f"policy file {path} lacks {err.args[0]}") from None
+    except (ValueError, TypeError) as err:
+        raise PolicyError(f"policy file {path}: its {level} arrays are malformed "
+                          f"({err})") from None
     if names != tuple(features):
         raise PolicyError(f"policy file {path}: its {level} policy was trained on features "
                           f"{list(names)}, this version computes {list(features)}; retrain it")
-    kind = str(data["system/kind"]) if level == "system" and "system/kind" in data.files \
+    kind = str(data["system/kind"]) if level == "system" and "system/kind" in data \
         else "thresholds"
     if kind not in SYSTEM_KINDS:
         raise PolicyError(f"policy file {path}: system/kind must be one of {SYSTEM_KINDS}, "

@@ -47,6 +47,36 @@ def test_box_actions_train():
     assert episodes and all(np.isfinite(r) for _, r in episodes)
 
 
+class ConstantUntilTimeLimit(gym.Env):
+    """Reward 1 at every step, one unchanging observation, never terminated: truncated after
+    4 steps (a time limit, not an end of the task)."""
+
+    observation_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+    action_space = gym.spaces.Discrete(2)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return np.zeros(1, np.float32), {}
+
+    def step(self, action):
+        self.t += 1
+        return np.zeros(1, np.float32), 1.0, False, self.t >= 4, {}
+
+
+def test_a_time_limit_is_bootstrapped_not_cut():
+    """V of a state with reward 1 forever is 1 / (1 - gamma) = 5 whatever the time limit;
+    cutting the return at the truncation would teach ~2 (the mean of 4, 3, 2, 1 steps'
+    discounted rewards)."""
+    agent, episodes = train(ConstantUntilTimeLimit,
+                            A2CArgs(total_timesteps=2_000, num_envs=2, n_steps=5, gamma=0.8,
+                                    learning_rate=1e-2, seed=0))
+    assert {r for _, r in episodes} == {4.0}  # the recorded returns are the env's own
+    with torch.no_grad():
+        value = agent.get_value(torch.zeros(1, 1)).item()
+    assert abs(value - 5.0) < 0.25, value
+
+
 def test_nstep_returns_cut_at_episode_ends():
     rewards = torch.tensor([[1.0], [1.0], [1.0]])
     dones = torch.tensor([[0.0], [0.0], [1.0]])  # observation 2 starts a new episode

@@ -6,6 +6,7 @@ from __future__ import annotations
 import copy
 import csv
 import json
+import shutil
 import subprocess
 import sys
 import tomllib
@@ -19,7 +20,12 @@ torch = pytest.importorskip("torch")
 from swarmrt.agents.policy import load_policy, scale_action, thresholds_of  # noqa: E402
 from swarmrt.runtime.cli import main  # noqa: E402
 from swarmrt.runtime.config import ConfigError  # noqa: E402
-from swarmrt.runtime.learn.method_c import Trainer, train_config  # noqa: E402
+from swarmrt.runtime.learn.method_c import (  # noqa: E402
+    Trainer,
+    episode_seeds,
+    max_seed,
+    train_config,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = """
@@ -103,11 +109,99 @@ def test_resume_refuses_another_config_and_a_missing_checkpoint(trained, tmp_pat
     assert "no checkpoint" in capsys.readouterr().err
 
 
+def test_a_new_run_refuses_an_out_that_holds_one(trained, capsys):
+    tmp, out = trained
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    assert main(["train", "--config", str(tiny(tmp, 120, "again.toml")), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"{out} holds a training run (checkpoint.pt); pass --resume" in err
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
+
+
+def _bad_checkpoint(kind, good):
+    if kind == "truncated":
+        return good.read_bytes()[: good.stat().st_size // 2]
+    if kind == "text":
+        return b"12 not a checkpoint at all\n"
+    state = torch.load(good, weights_only=True)
+    if kind == "no config":
+        del state["config"]
+    elif kind == "not a dict":
+        state = [1, 2, 3]
+    elif kind == "other shapes":  # e.g. written by a version with more features
+        w = state["swarm"]["actor.0.weight"]
+        state["swarm"]["actor.0.weight"] = torch.zeros(w.shape[0], w.shape[1] + 2)
+    elif kind == "other optimiser":
+        exp = state["optimizer"]["state"][0]["exp_avg"]
+        state["optimizer"]["state"][0]["exp_avg"] = torch.zeros(exp.shape[0] + 1, *exp.shape[1:])
+    elif kind == "pickled object":
+        state["curve"] = Path("x")  # refused by weights_only: no code runs on load
+    path = good.with_name("bad.pt")
+    torch.save(state, path)
+    return path.read_bytes()
+
+
+@pytest.mark.parametrize("kind, why", [
+    ("truncated", "PytorchStreamReader"), ("text", "UnpicklingError"),
+    ("no config", "it lacks config"), ("not a dict", "it holds a list"),
+    ("other shapes", "swarm network's actor.0.weight is"),
+    ("other optimiser", "optimiser state exp_avg"), ("pickled object", "UnpicklingError")])
+def test_resume_refuses_a_damaged_or_foreign_checkpoint(kind, why, trained, tmp_path, capsys):
+    tmp, out = trained
+    cut = tmp_path / "cut"
+    shutil.copytree(out, cut)
+    (cut / "checkpoint.pt").write_bytes(_bad_checkpoint(kind, out / "checkpoint.pt"))
+    before = (cut / "curve.csv").read_text()
+    assert main(["train", "--config", str(tiny(tmp)), "--out", str(cut), "--resume"]) == 2
+    err = capsys.readouterr().err
+    assert f"{cut / 'checkpoint.pt'} is not a readable training checkpoint" in err
+    assert why in err and "start a new --out" in err and len(err.splitlines()) == 1
+    assert (cut / "curve.csv").read_text() == before
+
+
+def test_a_refused_checkpoint_changes_nothing_in_the_trainer(trained, tmp_path):
+    tmp, out = trained
+    shutil.copytree(out, tmp_path / "o")
+    state = torch.load(out / "checkpoint.pt", weights_only=True)
+    w = state["swarm"]["critic.4.weight"]  # the system network fits, the swarm's does not
+    state["swarm"]["critic.4.weight"] = torch.zeros(w.shape[0] + 1, w.shape[1])
+    torch.save(state, tmp_path / "o" / "checkpoint.pt")
+    trainer = Trainer(train_config(tomllib.loads(tiny(tmp).read_text())), tmp_path / "o")
+    nets = copy.deepcopy([trainer.system.state_dict(), trainer.swarm.state_dict()])
+    with pytest.raises(ConfigError, match=r"critic\.4\.weight"):
+        trainer.resume()
+    for net, saved in zip((trainer.system, trainer.swarm), nets, strict=True):
+        assert all(torch.equal(v, saved[k]) for k, v in net.state_dict().items())
+    assert trainer.episode == 0 and trainer.curve == [] and trainer.optimizer.state == {}
+
+
+def test_the_seed_bound_keeps_every_world_seed_in_int64():
+    data = {"train": {"episode_steps": 60}, "a2c": {"num_envs": 3, "total_timesteps": 1800}}
+    top = max_seed(10, 3)
+    cfg = train_config({**data, "a2c": {**data["a2c"], "seed": top}})
+    last = episode_seeds(cfg.a2c.seed, 9, 3)  # the budget's last episode
+    assert np.asarray(last, dtype=np.int64).tolist() == last
+    with pytest.raises(OverflowError):
+        np.asarray(episode_seeds(top + 1, 9, 3), dtype=np.int64)
+    with pytest.raises(ConfigError, match=f"seed must be at most {top}"):
+        train_config({**data, "a2c": {**data["a2c"], "seed": top + 1}})
+
+
 @pytest.mark.parametrize("data, message", [
     ({"trian": {}}, "unknown section [trian]"),
     ({"a2c": {"n_stepz": 3}}, "unknown key 'n_stepz' in [a2c]"),
     ({"a2c": {"gamma": "high"}}, "[a2c] gamma must be float"),
-    ({"a2c": {"num_envs": 0}}, "[a2c] num_envs must be >= 1"),
+    ({"a2c": {"num_envs": 0}}, "[a2c] num_envs must be in [1, 1024], got 0"),
+    ({"a2c": {"num_envs": 5000}}, "[a2c] num_envs must be in [1, 1024], got 5000"),
+    ({"a2c": {"hidden": -3}}, "[a2c] hidden must be in [1, 1024], got -3"),
+    ({"a2c": {"hidden": 0}}, "[a2c] hidden must be in [1, 1024], got 0"),
+    ({"a2c": {"max_grad_norm": -0.5}}, "[a2c] max_grad_norm must be > 0, got -0.5"),
+    ({"a2c": {"max_grad_norm": 0}}, "[a2c] max_grad_norm must be > 0, got 0"),
+    ({"a2c": {"vf_coef": -1}}, "[a2c] vf_coef must be >= 0, got -1"),
+    ({"a2c": {"ent_coef": -5.0}}, "[a2c] ent_coef must be >= 0, got -5"),
+    ({"a2c": {"log_std_init": 500.0}}, "[a2c] log_std_init must be in [-5, 2]"),
+    ({"a2c": {"log_std_init": -6}}, "[a2c] log_std_init must be in [-5, 2]"),
+    ({"a2c": {"seed": 10**14}}, "[a2c] seed = 100000000000000 is too large"),
     ({"actions": {"th_max": 2.0}}, "th_max <= 1"),
     ({"system": {"th_b": 1}}, "[system] th_b"),
     ({"actions": {"system": "rule"}}, "[actions] system must be one of thresholds, eq7"),

@@ -8,6 +8,7 @@ torch needed): what is tested is the wiring, not the learning (tests/test_learn_
 from __future__ import annotations
 
 import itertools
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -184,6 +185,77 @@ def test_policy_trained_on_other_features_is_refused(policy_file, tmp_path):
     np.savez(tmp_path / "other.npz", x=np.zeros(2))
     with pytest.raises(PolicyError, match="not a swarmrt-method-c"):
         load_policy(tmp_path / "other.npz", system_feature_names(K), swarm_feature_names(K))
+
+
+def _damaged(kind: str, good: Path, path: Path) -> Path:
+    """A copy of the policy file ``good`` damaged one way."""
+    data = good.read_bytes()
+    with np.load(good) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    if kind == "truncated":
+        path.write_bytes(data[: len(data) // 2])
+    elif kind == "bad member":  # the first member's compressed bytes, overwritten
+        import zipfile
+
+        with zipfile.ZipFile(good) as z:
+            info = z.infolist()[0]
+        start = info.header_offset + 30 + len(info.filename) + len(info.extra)
+        data = bytearray(data)
+        data[start + 10: start + 60] = bytes(50)
+        path.write_bytes(bytes(data))
+    elif kind == "npy":
+        with path.open("wb") as f:
+            np.save(f, np.zeros(3))
+    else:
+        if kind == "no meta":
+            del arrays["meta"]
+        else:
+            arrays["meta"] = np.array({"meta not JSON": "{oops", "meta a list": "[1, 2]"}[kind])
+        np.savez(path, **arrays)
+    return path
+
+
+@pytest.mark.parametrize("kind, message", [
+    ("truncated", "cannot be read as .npz"), ("bad member", "cannot be read as .npz"),
+    ("npy", "not an archive"), ("no meta", "lacks meta"), ("meta not JSON", "meta is not JSON"),
+    ("meta a list", "meta must be a JSON object")])
+def test_a_damaged_policy_file_is_one_policy_error(kind, message, policy_file, tmp_path):
+    from swarmrt.agents.policy import policy_identity
+
+    bad = _damaged(kind, policy_file, tmp_path / "bad.npz")
+    with pytest.raises(PolicyError, match=message) as info:
+        load_policy(bad, system_feature_names(K), swarm_feature_names(K))
+    assert str(bad) in str(info.value)
+    identity = policy_identity(bad)
+    assert identity["file"] == str(bad)
+    assert ("error" in identity) == (kind != "no meta")  # no meta: no training facts
+
+
+def test_a_damaged_policy_file_fails_a_run_in_one_line(policy_file, tmp_path, capsys):
+    from swarmrt.runtime.cli import main
+
+    bad = _damaged("truncated", policy_file, tmp_path / "cut.npz")
+    config = tmp_path / "c.toml"
+    config.write_text(f'[run]\nmethod = "C"\nsteps = 5\n[policy]\nfile = "{bad}"\n')
+    assert main(["run", "--mode", "fast", "--config", str(config), "--out",
+                 str(tmp_path / "out"), "--rerun", "off", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "cut.npz cannot be read as .npz" in err and "Traceback" not in err
+
+
+def test_save_policy_replaces_the_file_whole(policy_file, tmp_path, monkeypatch):
+    target = tmp_path / "p.npz"
+    random_policy(target, seed=1)
+    before = target.read_bytes()
+
+    def killed(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(np, "savez_compressed", killed)
+    with pytest.raises(KeyboardInterrupt):
+        random_policy(target, seed=2)
+    assert target.read_bytes() == before  # the earlier file, whole
+    assert [p.name for p in tmp_path.iterdir()] == ["p.npz"]  # and no temporary left
 
 
 def test_thresholds_are_robot_counts_with_th_i_below_th_b():

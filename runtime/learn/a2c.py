@@ -6,7 +6,7 @@ return is the n-step bootstrapped return
 
     G_t = r_t + gamma r_{t+1} + ... + gamma^{k-1} r_{t+k-1} + gamma^k V(s_{t+k}),
 
-cut at episode ends; the advantage is A_t = G_t - V(s_t); one gradient step minimises
+cut where an episode terminates; the advantage is A_t = G_t - V(s_t); one gradient step minimises
 
     L = -mean(A_t log pi(a_t | s_t)) + vf_coef mean((G_t - V(s_t))^2) - ent_coef mean(H[pi(.|s_t)])
 
@@ -14,6 +14,10 @@ with the gradient norm clipped to ``max_grad_norm``. Discrete action spaces get 
 policy, Box spaces a diagonal Gaussian with a state-independent log std (actions are clipped
 to the box by the caller, as CleanRL and SB3 do). Everything random is seeded from
 ``A2CArgs.seed``; on the CPU with one thread a run is reproducible bit for bit.
+
+A truncation (a time limit, Gymnasium's ``truncated``) is not a termination: the state still
+has a future, so the last reward before it is bootstrapped with gamma V(final observation),
+as SB3 does, and only then is the return cut (the next observation is the new episode's).
 
 The pieces are public because Method C's hierarchical trainer
 (:mod:`swarmrt.runtime.learn.method_c`) is built from them: :class:`Agent`,
@@ -219,6 +223,12 @@ def train(make_env: Callable[[], gym.Env], args: A2CArgs,
                 env_action = np.clip(env_action, box.low, box.high)
             obs, reward, terminated, truncated, info = envs.step(env_action)
             rew_buf[step] = torch.as_tensor(reward, dtype=torch.float32)
+            cut = np.flatnonzero(truncated & ~terminated)
+            if len(cut):  # time limit: the episode goes on in value, bootstrap from its end
+                final = np.stack(info["final_obs"][cut]).reshape(len(cut), -1)
+                with torch.no_grad():
+                    v = agent.get_value(torch.as_tensor(final, dtype=torch.float32))
+                rew_buf[step, cut] += args.gamma * v
             next_obs = torch.as_tensor(obs, dtype=torch.float32).reshape(args.num_envs, -1)
             next_done = torch.as_tensor(terminated | truncated, dtype=torch.float32)
             if "episode" in info:
@@ -226,8 +236,9 @@ def train(make_env: Callable[[], gym.Env], args: A2CArgs,
                     episodes.append((global_step, float(info["episode"]["r"][i])))
 
         # Returns: n-step, bootstrapped from the critic where the episode goes on. With
-        # same-step autoreset the observation after a truncation is already the next
-        # episode's, so a truncation is cut like a termination (no bootstrap).
+        # same-step autoreset the observation after an episode's end is already the next
+        # episode's, so the return is cut there; a truncation's bootstrap, from the final
+        # observation (info["final_obs"]), is already in its reward.
         with torch.no_grad():
             last_value = agent.get_value(next_obs)
         returns = nstep_returns(rew_buf, done_buf, last_value, next_done, args.gamma)

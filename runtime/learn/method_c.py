@@ -39,6 +39,7 @@ of docs/method_c.md did), and the last checkpoint is then not the best policy.
 
 from __future__ import annotations
 
+import copy
 import csv
 import json
 import math
@@ -108,6 +109,15 @@ class TrainConfig:
     """The run config of the training episodes (method C; dynamics sections passed through)."""
 
 
+MAX_NUM_ENVS = 1024
+"""Upper bound of ``[a2c] num_envs`` (worlds in one batch)."""
+MAX_HIDDEN = 1024
+"""Upper bound of ``[a2c] hidden`` (width of the MLPs' hidden layers)."""
+LOG_STD_RANGE = (-5.0, 2.0)
+"""Allowed ``[a2c] log_std_init``: the Gaussian's initial log std on actions in [-1, 1]."""
+_SEED_BASE, _SEED_STRIDE = 10_000_000, 100_003
+"""World seeds of training: base + (seed * stride + episode) * worlds + world."""
+
 _OWN = {"train": TrainSection, "a2c": A2CArgs, "reward": RewardSection,
         "actions": ActionSection}
 _PASSED = ("robot", "sensors", "individual", "swarm", "system")
@@ -156,12 +166,24 @@ def train_config(data: dict[str, Any]) -> TrainConfig:
                       f"validation seeds {t.validate_seed}.."
                       f"{t.validate_seed + t.validate_episodes - 1} must stay below the "
                       f"experiments' (1000..)"),
-                     (a.num_envs >= 1, "[a2c] num_envs must be >= 1"),
+                     (1 <= a.num_envs <= MAX_NUM_ENVS,
+                      f"[a2c] num_envs must be in [1, {MAX_NUM_ENVS}], got {a.num_envs}"),
                      (a.n_steps >= 1, "[a2c] n_steps must be >= 1"),
                      (a.total_timesteps >= 1, "[a2c] total_timesteps must be >= 1"),
                      (0.0 <= a.gamma <= 1.0, "[a2c] gamma must be in [0, 1]"),
                      (a.learning_rate > 0, "[a2c] learning_rate must be > 0"),
                      (a.seed >= 0, "[a2c] seed must be >= 0"),
+                     (1 <= a.hidden <= MAX_HIDDEN,
+                      f"[a2c] hidden must be in [1, {MAX_HIDDEN}], got {a.hidden}"),
+                     (a.max_grad_norm > 0, f"[a2c] max_grad_norm must be > 0, got "
+                                           f"{a.max_grad_norm}"),
+                     (a.vf_coef >= 0, f"[a2c] vf_coef must be >= 0, got {a.vf_coef}"),
+                     (a.ent_coef >= 0, f"[a2c] ent_coef must be >= 0, got {a.ent_coef}"),
+                     (LOG_STD_RANGE[0] <= a.log_std_init <= LOG_STD_RANGE[1],
+                      f"[a2c] log_std_init must be in [{LOG_STD_RANGE[0]:g}, "
+                      f"{LOG_STD_RANGE[1]:g}] (a standard deviation of "
+                      f"{math.exp(LOG_STD_RANGE[0]):.3f} to {math.exp(LOG_STD_RANGE[1]):.1f} "
+                      f"on actions in [-1, 1]), got {a.log_std_init}"),
                      (2 <= act.th_b_min <= act.th_b_max, "[actions] need 2 <= th_b_min <= "
                                                           "th_b_max"),
                      (0 <= act.th_i_min <= act.th_i_max, "[actions] need 0 <= th_i_min <= "
@@ -174,6 +196,14 @@ def train_config(data: dict[str, Any]) -> TrainConfig:
                                                   f"{', '.join(SYSTEM_KINDS)}")):
         if not ok:
             raise ConfigError(what)
+    episodes = budget_episodes(a, t)
+    top = max_seed(episodes, a.num_envs)
+    if a.seed > top:
+        raise ConfigError(f"[a2c] seed = {a.seed} is too large: with {episodes} episode"
+                          f"{'s' * (episodes != 1)} of "
+                          f"{a.num_envs} worlds the world seeds (10^7 + (seed * 100003 + "
+                          f"episode) * num_envs + world) must fit in 64 bits, so seed must be "
+                          f"at most {top}")
     run = {"run": {"method": "C", "env": t.env, "robots": t.robots, "steps": t.episode_steps,
                    "seed": a.seed}}
     run.update({name: data[name] for name in _PASSED if name in data})
@@ -185,6 +215,11 @@ def train_config(data: dict[str, Any]) -> TrainConfig:
                           f"period has no decision, so no transition would be learned; use "
                           f"at least {2 * period} steps")
     return TrainConfig(t, a, parts["reward"], act, cfg)
+
+
+def budget_episodes(a: A2CArgs, t: TrainSection) -> int:
+    """Episodes the budget ``[a2c] total_timesteps`` buys (at least one)."""
+    return max(math.ceil(a.total_timesteps / (a.num_envs * t.episode_steps)), 1)
 
 
 def load_train_config(path: str | Path) -> TrainConfig:
@@ -279,8 +314,32 @@ CURVE_SMOOTHING = 10
 
 def episode_seeds(seed: int, episode: int, worlds: int) -> list[int]:
     """World seeds of one training episode (never the experiments' 1000.. range)."""
-    base = 10_000_000 + (seed * 100_003 + episode) * worlds
+    base = _SEED_BASE + (seed * _SEED_STRIDE + episode) * worlds
     return [base + i for i in range(worlds)]
+
+
+def max_seed(episodes: int, worlds: int) -> int:
+    """The largest ``[a2c] seed`` whose :func:`episode_seeds` of ``episodes`` episodes all fit
+    in an int64 (the fast path's seed arrays)."""
+    # the last seed is _SEED_BASE + (seed * _SEED_STRIDE + episodes) * worlds - 1
+    return ((2**63 - _SEED_BASE) // worlds - episodes) // _SEED_STRIDE
+
+
+CHECKPOINT_KEYS = frozenset({"system", "swarm", "optimizer", "rng", "episode", "env_steps",
+                             "updates", "seconds", "curve", "config"})
+"""What a checkpoint.pt holds (and ``validations``, absent in older ones): tensors, numbers
+and plain containers only, so it is read with ``weights_only``."""
+
+
+def _first_line(err: BaseException) -> str:
+    """The first sentence of an error's message (torch's run to paragraphs)."""
+    text = " ".join(str(err).split())
+    return text.split(". ")[0][:200] if text else repr(err)
+
+
+def _unreadable(path: Path, why: str) -> ConfigError:
+    return ConfigError(f"{path} is not a readable training checkpoint ({why}); start a new "
+                       f"--out")
 
 
 class Trainer:
@@ -332,23 +391,77 @@ class Trainer:
         write_curve(self.out, self.curve)
 
     def resume(self) -> None:
-        """Continue from the checkpoint in the output directory."""
+        """Continue from the checkpoint in the output directory.
+
+        Everything is read and checked (keys, network and optimiser shapes) before any state
+        of this trainer changes; a file that is no checkpoint of this run is a ConfigError.
+        """
         path = self.checkpoint_path
         if not path.exists():
             raise FileNotFoundError(f"no checkpoint to resume at {path}; start without --resume")
-        state = torch.load(path, weights_only=False)
-        if _resumable(state["config"]) != _resumable(_plain(self.cfg)):
+        try:
+            state = torch.load(path, weights_only=True)
+        except Exception as err:  # torch raises many kinds on a damaged or foreign file
+            raise _unreadable(path, f"{type(err).__name__}: {_first_line(err)}") from None
+        if not isinstance(state, dict):
+            raise _unreadable(path, f"it holds a {type(state).__name__}, not a checkpoint")
+        missing = sorted(CHECKPOINT_KEYS - state.keys())
+        if missing:
+            raise _unreadable(path, f"it lacks {', '.join(missing)}")
+        try:
+            same = _resumable(state["config"]) == _resumable(_plain(self.cfg))
+        except (KeyError, TypeError, AttributeError) as err:
+            raise _unreadable(path, f"its config is malformed: {err!r}") from None
+        if not same:
             raise ConfigError(f"{path} was written by another training config (only the "
                               f"budget, [a2c] total_timesteps, may change on --resume); resume "
                               f"with that config or start a new --out")
-        self.system.load_state_dict(state["system"])
-        self.swarm.load_state_dict(state["swarm"])
-        self.optimizer.load_state_dict(state["optimizer"])
+        try:
+            system, swarm, optimizer = self._restored(state)
+        except (KeyError, TypeError, ValueError, RuntimeError, IndexError) as err:
+            raise _unreadable(path, _first_line(err)) from None
+        self.system, self.swarm, self.optimizer = system, swarm, optimizer
+        self.params = [*system.parameters(), *swarm.parameters()]
         torch.set_rng_state(state["rng"])
         self.episode, self.env_steps = state["episode"], state["env_steps"]
-        self.updates, self.seconds = state["updates"], state["seconds"]
-        self.curve = state["curve"]
-        self.validations = state.get("validations", [])
+        self.updates, self.seconds = state["updates"], float(state["seconds"])
+        self.curve, self.validations = state["curve"], state.get("validations", [])
+
+    def _restored(self, state: dict[str, Any]) -> tuple[Agent, Agent, torch.optim.Optimizer]:
+        """Copies of the networks and a new optimiser with the checkpoint's state, checked
+        against this config's shapes (raises; this trainer is left as it was)."""
+        system, swarm = copy.deepcopy(self.system), copy.deepcopy(self.swarm)
+        for name, net in (("system", system), ("swarm", swarm)):
+            saved, own = state[name], net.state_dict()
+            if not isinstance(saved, dict) or saved.keys() != own.keys():
+                raise ValueError(f"its {name} network has other layers")
+            for key, value in own.items():
+                if not isinstance(saved[key], torch.Tensor) or saved[key].shape != value.shape:
+                    got = getattr(saved[key], "shape", type(saved[key]).__name__)
+                    raise ValueError(f"its {name} network's {key} is {tuple(got)}, this "
+                                     f"config's is {tuple(value.shape)} (another feature set "
+                                     f"or [a2c] hidden?)")
+            net.load_state_dict(saved)
+        params = [*system.parameters(), *swarm.parameters()]
+        optimizer = torch.optim.Adam(params, lr=self.cfg.a2c.learning_rate, eps=1e-5)
+        optimizer.load_state_dict(state["optimizer"])
+        for i, param in enumerate(params):
+            for key, value in optimizer.state.get(param, {}).items():
+                if key != "step" and getattr(value, "shape", None) != param.shape:
+                    raise ValueError(f"its optimiser state {key} of parameter {i} does not "
+                                     f"fit the network")
+        rng = state["rng"]
+        if not isinstance(rng, torch.Tensor) or rng.dtype != torch.uint8 \
+                or rng.shape != torch.get_rng_state().shape:
+            raise ValueError("its RNG state is not torch's")
+        counts = [state[k] for k in ("episode", "env_steps", "updates")]
+        if not all(isinstance(c, int) and c >= 0 for c in counts) \
+                or not isinstance(state["seconds"], int | float):
+            raise ValueError(f"its counters are malformed: {counts}, {state['seconds']!r}")
+        rows = state["curve"], state.get("validations", [])
+        if not all(isinstance(x, list) and all(isinstance(r, dict) for r in x) for x in rows):
+            raise ValueError("its curve or validations are not lists of rows")
+        return system, swarm, optimizer
 
     def export(self, path: Path) -> Path:
         """The current policies as the .npz Method C runs."""
@@ -362,8 +475,7 @@ class Trainer:
 
     def total_episodes(self) -> int:
         """Episodes the budget buys (at least one)."""
-        per = self.cfg.a2c.num_envs * self.cfg.train.episode_steps
-        return max(math.ceil(self.cfg.a2c.total_timesteps / per), 1)
+        return budget_episodes(self.cfg.a2c, self.cfg.train)
 
     def train(self, progress: Progress | None = None) -> list[dict[str, Any]]:
         """Train until the budget is spent; returns the learning curve (one row per episode)."""
@@ -577,6 +689,9 @@ def run_training(config: str | Path, out: Path | None = None, resume: bool = Fal
     trainer = Trainer(cfg, out)
     if resume:
         trainer.resume()
+    elif trainer.checkpoint_path.exists():
+        raise ConfigError(f"{trainer.out} holds a training run ({trainer.checkpoint_path.name});"
+                          f" pass --resume to continue it or choose a new --out")
     total = trainer.total_episodes() * cfg.a2c.num_envs * cfg.train.episode_steps
     with Progress(total, "train", unit="step", quiet=quiet) as progress:
         progress.update_to(trainer.env_steps)
