@@ -272,6 +272,18 @@ def test_key_patterns_that_match_a_radio_key_are_accepted(keys: str) -> None:
     assert parse_rule({"loss": 0.1, "keys": keys}).keys == (keys,)
 
 
+def test_the_horizon_is_cut_to_the_episode_and_a_step_beyond_it_is_refused() -> None:
+    """A delay of 2**31 - 1 steps used to size the fast radio's rings (16 GiB a world)."""
+    from swarmrt.runtime.bus.inbox import check_within_horizon, horizon
+
+    huge = ImpairmentModel.from_config(1, [{"delay": 2**31 - 1}])
+    assert horizon(huge, 100) == 101 and horizon(ImpairmentModel.from_config(1, MIXED), 100) < 100
+    check_within_horizon(99, huge, 100)
+    with pytest.raises(ValueError, match="beyond the episode's 100 steps"):
+        check_within_horizon(100, huge, 100)
+    check_within_horizon(100, ImpairmentModel.from_config(1, [{"delay": 3}]), 100)
+
+
 def test_the_largest_delay_a_rule_may_have_keeps_the_copy_invisible() -> None:
     model = ImpairmentModel.from_config(1, [{"delay": 2**31 - 1}, {"delay": 2**31 - 1}])
     assert model.visible_from(K.plan(), "robot/1", 5) == 5 + 1 + 2 * (2**31 - 1)
@@ -331,7 +343,8 @@ def _scan_against_views(rules: list[dict], seeds: list[int], steps: int, rng: ra
              if "swarm/" not in rel or rel.split("/")[2] in ("0", "1")]
     models = [ImpairmentModel.from_config(s, rules) for s in seeds]
     published = [Published() for _ in seeds]
-    views = {(w, link): View(link[1], models[w]) for w in range(len(seeds)) for link in links}
+    views = {(w, link): View(link[1], models[w], cfg.run.steps)
+             for w in range(len(seeds)) for link in links}
     took = 0
     for t in range(steps):
         if t > 0:

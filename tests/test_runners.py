@@ -243,3 +243,17 @@ def test_method_random_has_no_swarm(runner):
     moved = np.hypot(*(rec.positions[-1] - rec.positions[0]).T)
     assert (moved > 0.05).sum() >= 6  # every robot walks on its own
     assert rec.explored[-1] > rec.explored[0]
+
+
+def test_a_delay_longer_than_the_episode_is_a_radio_that_never_delivers_in_both_runners():
+    """Such a delay used to size the rings (a delay of 10**9 steps: an allocation of GiB)."""
+    cfg = from_dict({"run": {"method": "B", "env": "A", "robots": 6, "seed": 1, "steps": 60},
+                     "impairment": [{"delay": 10**9}]})
+    runner = inproc_runner(cfg, 60)
+    a = fast(cfg, 60)[0]
+    assert_same(a, runner.record)
+    assert_same_links(a, runner)
+    # no report ever arrives: the system agent loses every robot and the swarm dissolves
+    assert {"lost", "dissolve"} <= set(kinds(a)) and a.result()["final_swarms"] == 0
+    with pytest.raises(ValueError, match="beyond the episode's 60 steps"):
+        runner.step()

@@ -19,12 +19,23 @@ from swarmrt.runtime.bus.keys import parse
 Message = dict[str, Any]
 
 
-def horizon(model: ImpairmentModel | None) -> int:
-    """How many steps back a copy can still become visible (largest total delay + 1)."""
+def horizon(model: ImpairmentModel | None, steps: int) -> int:
+    """How many steps back a copy can still become visible: the largest total delay + 1, but
+    no more than the episode's ``steps`` + 1 (a copy visible only after the last step is never
+    used, so a delay of a billion steps keeps no more than the episode, and allocates no more)."""
     if model is None:
         return 1
     extra = sum(r.max_delay for r in model.rules)
-    return extra + 1
+    return min(extra, steps) + 1
+
+
+def check_within_horizon(t: int, model: ImpairmentModel | None, steps: int) -> None:
+    """Refuse step ``t`` beyond an episode of ``steps`` whose horizon was cut to it (the copies
+    such a step may need were not kept)."""
+    if t >= steps and model is not None and sum(r.max_delay for r in model.rules) > steps:
+        raise ValueError(f"step {t} is beyond the episode's {steps} steps, to which the radio's "
+                         "horizon was cut (its delays are longer): set [run] steps to the "
+                         "length you run")
 
 
 class Published:
@@ -84,10 +95,10 @@ def needed_stamp(model: ImpairmentModel | None, published: Published, key: str,
 class View:
     """One receiver's current view: the latest visible message per key."""
 
-    def __init__(self, receiver: str, model: ImpairmentModel | None) -> None:
+    def __init__(self, receiver: str, model: ImpairmentModel | None, steps: int) -> None:
         self.receiver = receiver
         self.model = model
-        self.depth = horizon(model)
+        self.depth = horizon(model, steps)
         self.current: dict[str, Message] = {}
 
     def refresh(self, key: str, t: int, published: Published,

@@ -211,7 +211,7 @@ class Node:
                 if bus is not None:
                     bus.close()
             raise
-        self.mail.depth = horizon(self.model)
+        self.mail.depth = horizon(self.model, self.cfg.run.steps)
 
     def _sim_alive(self, key: str, alive: bool) -> None:
         if not alive:
@@ -404,7 +404,7 @@ class Node:
             except ValueError as err:
                 log.error("%s: ignoring fault %s: %s", self.name, ident, err)
                 continue
-            self.mail.depth = horizon(self.model)
+            self.mail.depth = horizon(self.model, self.cfg.run.steps)
             for view in self.views.values():
                 view.depth = self.mail.depth
 
@@ -413,7 +413,7 @@ class Node:
     def view(self, receiver: str) -> View:
         """The view of ``receiver`` (a robot, a swarm agent's swarm, the system agent)."""
         if receiver not in self.views:
-            self.views[receiver] = View(receiver, self.model)
+            self.views[receiver] = View(receiver, self.model, self.cfg.run.steps)
         return self.views[receiver]
 
     def see(self, receiver: str, key: str, count: bool = True) -> Message | None:

@@ -59,6 +59,7 @@ from swarmrt.agents.swarm import (
     swarm_step,
 )
 from swarmrt.agents.system import Contacts, SwarmStats, SystemAgent
+from swarmrt.runtime.bus.inbox import check_within_horizon
 from swarmrt.runtime.config import RunConfig
 from swarmrt.runtime.episode.radio import KEY, FastRadio, ReportStore
 from swarmrt.runtime.episode.record import EpisodeRecord
@@ -296,6 +297,7 @@ class FastRunner:
         """One lockstep step of every role of every world."""
         t = self.t
         if self.radio is not None:
+            check_within_horizon(t, self.radio.model, self.cfg.run.steps)
             self.radio.begin_step(t, self.world.pos, self.plans)
         alive = self.world.last_obs.alive.ravel().copy()
         cmd, reports = self._robots(t)

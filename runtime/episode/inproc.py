@@ -23,7 +23,7 @@ from swarmrt.agents.roles import (
     plan_beliefs,
 )
 from swarmrt.runtime.bus.impairment import ImpairmentModel, LinkStats, geometry_link_state
-from swarmrt.runtime.bus.inbox import Published, View, account, horizon
+from swarmrt.runtime.bus.inbox import Published, View, account, check_within_horizon, horizon
 from swarmrt.runtime.bus.keys import Keys
 from swarmrt.runtime.config import RunConfig
 from swarmrt.runtime.episode.record import EpisodeRecord
@@ -90,7 +90,7 @@ class InprocRunner:
         self.robots = [RobotRole(i, cfg) for i in range(self.n)]
         self.system = SystemAgentRole(cfg)
         self.agents: dict[int, SwarmAgentRole] = {}
-        self.log = MessageLog(horizon(self.model))
+        self.log = MessageLog(horizon(self.model, cfg.run.steps))
         self.views: dict[str, View] = {}
         self.initial = initial_plan(cfg)
         self.plan = self.initial
@@ -102,7 +102,7 @@ class InprocRunner:
 
     def _view(self, receiver: str) -> View:
         if receiver not in self.views:
-            self.views[receiver] = View(receiver, self.model)
+            self.views[receiver] = View(receiver, self.model, self.cfg.run.steps)
         return self.views[receiver]
 
     def _see(self, receiver: str, key: str, count: bool = True) -> Message | None:
@@ -113,6 +113,7 @@ class InprocRunner:
     def step(self) -> None:
         """One lockstep step of every role."""
         t = self.t
+        check_within_horizon(t, self.model, self.cfg.run.steps)
         self._link_state(t)
         obs = self.world.last_obs
         out: list[tuple[str, Message]] = []

@@ -316,7 +316,7 @@ class FastRadio:
         self.n = n = cfg.run.robots
         self.w = w = len(seeds)
         self.seeds = np.asarray(seeds, dtype=np.int64)
-        self.depth = horizon(self.model)
+        self.depth = horizon(self.model, cfg.run.steps)
         self.ring = self.depth + 1
         self.rules = self._compile(self._rule_list)
         self.plans = PlanVersions(initial, n)
