@@ -137,8 +137,9 @@ _SECTIONS = {f.name: f for f in fields(RunConfig)}
 # Bounds per (section, key): inclusive (lo, hi); None = unbounded on that side. A seed stays
 # below 2**62, as the experiment's and the study's do, so that seed + k (calibration episodes,
 # batched worlds) still fits the int64 the kernels count with (2**63 passed and crashed).
+_STEPS = 10_000_000  # the longest episode ([run] steps): bounds any count of steps
 _BOUNDS: dict[tuple[str, str], tuple[float | None, float | None]] = {
-    ("run", "robots"): (1, 500), ("run", "steps"): (1, 10_000_000), ("run", "seed"): (0, 2**62),
+    ("run", "robots"): (1, 500), ("run", "steps"): (1, _STEPS), ("run", "seed"): (0, 2**62),
     ("robot", "radius"): (0.005, 1.0), ("robot", "max_speed"): (0.0, 10.0),
     ("robot", "max_turn_rate"): (0.0, 100.0), ("robot", "dt"): (1e-3, 10.0),
     ("robot", "slip"): (0.0, 1.0),
@@ -153,6 +154,26 @@ _BOUNDS: dict[tuple[str, str], tuple[float | None, float | None]] = {
     ("swarm", "score_smoothing"): (0.0, 1.0), ("swarm", "motion_sigma"): (1e-4, 10.0),
     ("system", "th_b"): (2, 10_000), ("system", "th_i"): (0, 10_000),
     ("system", "decision_period"): (1, 100_000), ("system", "reform_wait"): (0, 10_000_000),
+    ("individual", "stop_distance"): (0.0, 1.0), ("individual", "walk_min"): (0.0, 100.0),
+    ("individual", "walk_max"): (0.0, 100.0), ("individual", "cohesion_factor"): (0.0, 100.0),
+    ("individual", "pdc_step"): (0.0, 10.0), ("individual", "pdc_radius"): (0.0, 10.0),
+    ("individual", "pdc_clearance"): (0.0, 10.0),
+    ("individual", "pdc_cohesion_gain"): (0.0, 1e6),
+    ("individual", "return_spread"): (0.0, math.pi), ("individual", "path_length"): (0.0, 10.0),
+    ("individual", "path_width"): (0.0, 10.0), ("individual", "member_margin"): (0.0, 10.0),
+    ("individual", "yield_wait"): (0, _STEPS), ("individual", "leader_patience"): (0, _STEPS),
+    ("individual", "uwb_patience"): (0, _STEPS), ("individual", "radio_patience"): (0, _STEPS),
+    ("swarm", "hit_range"): (0.0, 100.0), ("swarm", "min_evidence"): (0.0, 1.0),
+    ("swarm", "gather_factor"): (0.0, 100.0), ("swarm", "gather_fraction"): (0.0, 1.0),
+    ("swarm", "max_hold"): (0, _STEPS), ("swarm", "leader_leg"): (0.0, 10.0),
+    ("swarm", "core_fraction"): (0.0, 10.0), ("swarm", "member_hit_margin"): (0.0, 10.0),
+    ("swarm", "trail_length"): (0.0, 100.0),
+    ("system", "alpha"): (-100.0, 100.0), ("system", "beta"): (-100.0, 100.0),
+    ("system", "gamma"): (-100.0, 100.0), ("system", "good_score"): (-300.0, 300.0),
+    ("system", "open_score"): (0.0, 1.0), ("system", "back_cone"): (0.0, math.pi),
+    ("system", "dead_end_steps"): (1, _STEPS), ("system", "cooldown"): (0, _STEPS),
+    ("system", "contact_range"): (0.0, 1000.0), ("system", "contact_memory"): (0, _STEPS),
+    ("system", "lost_after"): (1, _STEPS), ("system", "swarm_agents"): (0, 256),
     ("telemetry", "decimation"): (1, 100_000),
     ("runtime", "step_timeout"): (0.01, 3600.0), ("runtime", "ready_timeout"): (0.1, 3600.0),
     ("runtime", "checkpoint_every"): (1, 10_000_000),
@@ -229,7 +250,7 @@ def from_dict(data: dict[str, Any], base: RunConfig | None = None) -> RunConfig:
             continue
         cfg = replace(cfg, **{name: _section(name, getattr(cfg, name), data[name])})
     if "impairment" in data:
-        cfg = replace(cfg, impairment=_impairment(data["impairment"]))
+        cfg = replace(cfg, impairment=_impairment(data["impairment"], cfg.run.robots))
     if cfg.system.th_i >= cfg.system.th_b:
         raise ConfigError(f"[system] th_i = {cfg.system.th_i} must be below th_b = "
                           f"{cfg.system.th_b}")
@@ -258,13 +279,14 @@ def _check_radio(cfg: RunConfig) -> None:
                 f"({MAX_LINKS}); use fewer robots or [system] swarm_agents")
 
 
-def _impairment(rules: Any) -> tuple[dict, ...]:
-    from swarmrt.runtime.bus.impairment import parse_rules
+def _impairment(rules: Any, robots: int) -> tuple[dict, ...]:
+    from swarmrt.runtime.bus.impairment import check_robots, parse_rules
 
     if not isinstance(rules, list):
         raise ConfigError(f"[[impairment]] must be a list of tables, got {rules!r}")
     try:
-        parse_rules(rules)
+        for i, rule in enumerate(parse_rules(rules)):
+            check_robots(rule, robots, f"impairment[{i}]")
     except ValueError as err:
         raise ConfigError(f"[[impairment]]: {err}") from err
     return tuple(dict(r) for r in rules)

@@ -393,3 +393,19 @@ def test_link_stats_count_merge_and_export() -> None:
     assert stats.get("radio", "sent") == 4
     with pytest.raises(ValueError, match="link"):
         stats.add("wifi", "sent")
+
+
+def test_a_rule_naming_a_robot_the_run_does_not_have_is_refused() -> None:
+    """``swarmrt fault partition --between robot/99 system`` on a run of 4 robots was
+    accepted, and selected nothing."""
+    from swarmrt.runtime.config import ConfigError as RunConfigError
+    from swarmrt.runtime.config import from_dict
+
+    fault = {"step": 5, "action": "partition", "args": {"between": ["robot/99", "system"]}}
+    with pytest.raises(ConfigError, match=r"robot/99 is no robot of this run \(.* robot/3\)"):
+        ImpairmentModel(1).apply_fault(fault, robots=4)
+    assert ImpairmentModel(1).apply_fault(fault)  # no run to check against: accepted
+    ImpairmentModel(1).apply_fault({**fault, "args": {"between": ["robot/3", "system"]}}, robots=4)
+    with pytest.raises(RunConfigError, match=r"impairment\[1\]: robot/4 is no robot"):
+        from_dict({"run": {"robots": 4}, "impairment": [{"loss": 0.1, "to": "robot/*"},
+                                                         {"loss": 0.1, "from": "robot/4"}]})

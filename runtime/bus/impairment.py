@@ -717,8 +717,10 @@ class ImpairmentModel:
                 states.extend(more.tobytes())
             return bool(states[n - 1])
 
-    def apply_fault(self, command: Mapping[str, Any]) -> list[dict[str, Any]]:
+    def apply_fault(self, command: Mapping[str, Any], robots: int | None = None
+                    ) -> list[dict[str, Any]]:
         """Apply an admin ``fault`` message effective from its ``step``; return the rules.
+        With ``robots``, a fault naming a robot the run does not have is refused.
 
         The rules are replaced, never changed in place (copy on write, under the lock): a
         reader that took ``self._rules`` keeps a list that matches its table and masks."""
@@ -728,7 +730,9 @@ class ImpairmentModel:
             if action == "heal":
                 _heal(rules, step, args)
             elif action != "show":
-                rules.append(_fault_rule(step, action, args))
+                rule = _fault_rule(step, action, args)
+                check_robots(rule, robots, "fault.args")
+                rules.append(rule)
             self._rules = rules
             self._table = rule_table(rules)
             self._selected.clear()
@@ -768,6 +772,19 @@ def _fault_parts(command: Mapping[str, Any]) -> tuple[int, str, Mapping[str, Any
     if not isinstance(args, Mapping):
         raise ConfigError(f"fault.args: expected a map, got {type(args).__name__}")
     return step, action, args
+
+
+def check_robots(rule: Rule, robots: int | None, where: str) -> None:
+    """Refuse a rule that names a robot a run of ``robots`` robots does not have (it would
+    select nothing); None: the run is not known, nothing to check."""
+    if robots is None:
+        return
+    groups = (rule.senders, rule.receivers, *(rule.between or ()))
+    for name in (n for group in groups for n in group):
+        chunks = name.split("/")
+        if chunks[0] == "robot" and is_id(chunks[-1]) and int(chunks[-1]) >= robots:
+            raise ConfigError(f"{where}: {name} is no robot of this run (robot/0 .. "
+                              f"robot/{robots - 1})")
 
 
 def _fault_rule(step: int, action: str, args: Mapping[str, Any]) -> Rule:

@@ -173,7 +173,7 @@ class OperatorDesk:
                         "each); start a new run for more")
         fault = {"step": step, "action": action, "args": args}
         try:
-            self.node.model.apply_fault(fault)
+            self.node.model.apply_fault(fault, robots=self.node.cfg.run.robots)
         except ValueError as err:
             return -1, str(err)
         self.faults.append(fault)
