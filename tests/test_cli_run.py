@@ -126,6 +126,9 @@ def test_config_file_and_command_line_override(tmp_path, capsys):
     ("[run]\nrobotz = 3\n", [], ["robotz", "[run]"]),
     ("[swarmm]\nth = 0.4\n", [], ["swarmm"]),
     ("[swarm]\nth = 2.0\n", [], ["th", "out of range"]),
+    ("[system]\nswarm_agents = -3\n", [], ["swarm_agents", "out of range"]),
+    ("[individual]\npdc_radius = -1.0\n", [], ["pdc_radius", "out of range"]),
+    ("[system]\ncooldown = -10\n", [], ["cooldown", "out of range"]),
     ("[run]\nseed = 'many'\n", [], ["seed", "integer"]),
     (None, ["--seed", str(2**63)], ["seed", "out of range"]),
     ("[run]\nmode = 'inproc'\nmethod = 'levy'\n", [], ["levy", "mode 'fast' only"]),
@@ -206,3 +209,49 @@ def test_the_default_config_is_the_papers_method_a():
     cfg = load()
     assert cfg.run.method == "A" and cfg.run.robots == 20 and not cfg.system.branching
     assert cfg == from_dict(cfg.to_dict())  # the config round-trips through its own data
+
+
+def test_a_failed_recording_is_not_listed_and_is_warned_about(tmp_path, capsys):
+    """run.rrd cannot be written (a directory of that name): the episode's result stands
+    (exit 0), but the summary does not list run.rrd and says the telemetry failed."""
+    out = tmp_path / "run"
+    (out / "run.rrd").mkdir(parents=True)
+    rc = main(["run", "--steps", "20", "--out", str(out), "-q"])
+    stdout, err = capsys.readouterr()
+    assert rc == 0, err
+    result = json.loads((out / "result.json").read_text())
+    assert result["telemetry"]["errors"] > 0 and result["telemetry"]["frames_logged"] == 0
+    listed = next(line for line in stdout.splitlines() if "outputs in" in line)
+    assert "run.rrd" not in listed
+    warning = [line for line in stdout.splitlines() if "WARNING: telemetry failed" in line]
+    assert len(warning) == 1 and f"{result['telemetry']['errors']} errors" in warning[0]
+    # with --json the warning goes to stderr
+    rc = main(["run", "--steps", "20", "--out", str(out), "-q", "--json"])
+    stdout, err = capsys.readouterr()
+    assert rc == 0 and json.loads(stdout)["telemetry"]["errors"] > 0
+    assert "WARNING: telemetry failed" in err
+
+
+def test_a_saved_recording_is_listed_without_a_warning(tmp_path, capsys):
+    out = tmp_path / "run"
+    rc = main(["run", "--steps", "20", "--out", str(out), "-q", "--rerun", "save"])
+    stdout, err = capsys.readouterr()
+    assert rc == 0, err
+    assert (out / "run.rrd").stat().st_size > 0
+    assert "run.rrd" in next(line for line in stdout.splitlines() if "outputs in" in line)
+    assert "WARNING" not in stdout
+
+
+def test_every_numeric_config_key_has_a_range() -> None:
+    """[system] swarm_agents = -3 used to start no swarm agent, and a negative pdc_radius ran."""
+    from dataclasses import fields
+
+    from swarmrt.runtime import config
+
+    defaults = config.RunConfig()
+    unbounded = [(section.name, key.name) for section in fields(defaults)
+                 if hasattr(getattr(defaults, section.name), "__dataclass_fields__")
+                 for key in fields(getattr(defaults, section.name))
+                 if type(getattr(getattr(defaults, section.name), key.name)) in (int, float)
+                 and (section.name, key.name) not in config._BOUNDS]
+    assert unbounded == []

@@ -475,6 +475,36 @@ def test_ctrl_c_stops_a_launcher_started_with_sigint_ignored(tmp_path):
         run.stop()
 
 
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
+def test_sigterm_and_sighup_stop_the_run_as_ctrl_c_does(start, sig):
+    """``kill`` (SIGTERM) or a closed terminal (SIGHUP) to the launcher takes Ctrl-C's path:
+    the sim writes its partial result, every child is reaped (none left re-parented to
+    init), run.json gets its exit and end, and the command exits 128 + the signal."""
+    cfg = small_config(steps=5000, runtime={"checkpoint_every": 5000})
+    run = start(cfg)
+    run.connect()
+    run.wait_step(20)
+    pids = run.pids()
+    assert len(pids) == cfg["run"]["robots"] + 3 + 3
+    run.proc.send_signal(sig)
+    code = run.wait(timeout=RUN_TIMEOUT)
+    err = run.stderr.read_text()
+    assert code == 128 + sig, err[-2000:]
+    last = err.strip().splitlines()[-1]
+    assert last.startswith(f"swarmrt up: interrupted ({signal.Signals(sig).name}); partial "
+                           "result ("), last
+    assert_gone(pids)
+    assert run.pids() == {}
+    result = run.result()
+    assert result["partial"] is True and 20 <= result["steps"] < 5000
+    assert f"({result['steps']} of 5000 steps)" in last
+    assert len(rows(run.out / "coverage.csv")) == result["steps"] + 1
+    info = json.loads((run.out / "run.json").read_text())
+    assert info["exit"] == 128 + sig and info["ended_at"] > 0
+    assert "stopped (SIGTERM)" in run.log("sim")
+    no_tracebacks(run.logs())
+
+
 # -- exact or degraded ------------------------------------------------------------------------
 
 

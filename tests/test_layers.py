@@ -25,6 +25,7 @@ LAYERS = [
     "swarmrt.runtime.bus",
     "swarmrt.runtime.config",
     "swarmrt.runtime.progress",
+    "swarmrt.runtime.interrupt",
     "swarmrt.runtime.telemetry",
     "swarmrt.runtime.episode",
     "swarmrt.runtime.roles",

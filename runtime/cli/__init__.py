@@ -8,7 +8,9 @@ do``, never a traceback, and exit with a status that says whose they are:
 - 1: the world it meets (no such run, a run that has ended, a router nobody answers at, a
   command the run refused or never answered, a run that failed, a compose project, container
   or docker command that is not as the command needs);
-- 130: interrupted (Ctrl-C).
+- 130: interrupted (Ctrl-C); ``run`` and ``up`` also take SIGTERM (143) and SIGHUP (129)
+  that way: the run stops, keeps its partial result and reaps its processes, and the one
+  line says what it kept.
 
 A traceback is left only to what is a bug.
 
@@ -90,9 +92,11 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as err:  # a file is the command's (2); a connection is the run's (1)
         file = err.filename is not None or isinstance(err, FileNotFoundError)
         return _fail(args.command, _os_error(err), 2 if file else 1)
-    except KeyboardInterrupt:
-        print(f"swarmrt {args.command}: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as err:  # Ctrl-C, or a run's SIGTERM / SIGHUP (Interrupted)
+        detail = getattr(err, "detail", "")
+        print(f"swarmrt {args.command}: interrupted ({getattr(err, 'signame', 'SIGINT')})"
+              + (f"; {detail}" if detail else ""), file=sys.stderr)
+        return getattr(err, "exit_code", 130)
 
 
 def _closed_stdout() -> int:

@@ -79,6 +79,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                          progress=progress_of(args, cfg))
     if args.json:
         print(json.dumps(result, indent=2))
+        _warn_on_stderr(result)
     else:
         print(summary(result, args.out))
     return 0
@@ -98,7 +99,35 @@ def summary(result: dict[str, Any], out: Path) -> str:
             f"  efficiency {result['efficiency']:.2e}/step, collisions {result['collisions']}, "
             f"branches {result['branches']}, merges {result['merges']}\n"
             f"  outputs in {out}/: result.json coverage.csv events.csv final_map.png"
-            + (" run.rrd" if (out / "run.rrd").exists() else "") + degraded_warning(result))
+            + (" run.rrd" if _recorded(out / "run.rrd") else "") + degraded_warning(result)
+            + telemetry_warning(result))
+
+
+def _recorded(rrd: Path) -> bool:
+    """Whether the run left a recording: run.rrd is a file with something in it."""
+    try:
+        return rrd.is_file() and rrd.stat().st_size > 0
+    except OSError:
+        return False
+
+
+def telemetry_warning(result: dict[str, Any]) -> str:
+    """A warning line when the telemetry failed (result.json ``telemetry.errors``): the
+    episode's result stands (the exit status stays 0), its recording is short or missing."""
+    telemetry = result.get("telemetry") or {}
+    errors = telemetry.get("errors", 0) if isinstance(telemetry, dict) else 0
+    if not errors:
+        return ""
+    return (f"\n  WARNING: telemetry failed: {errors} errors, "
+            f"{telemetry.get('frames_logged', 0)} frames logged; the recording (run.rrd or "
+            f"the viewer) is incomplete or missing (see telemetry in result.json)")
+
+
+def _warn_on_stderr(result: dict[str, Any]) -> None:
+    """With --json, the summary's warnings (telemetry failed, lockstep degraded) on stderr."""
+    for line in (degraded_warning(result) + telemetry_warning(result)).splitlines():
+        if line.strip():
+            print(f"swarmrt: {line.strip()}", file=sys.stderr)
 
 
 def degraded_warning(result: dict[str, Any]) -> str:
@@ -134,6 +163,7 @@ def cmd_up(args: argparse.Namespace) -> int:
         return 1
     if args.json:
         print(json.dumps(result, indent=2))
+        _warn_on_stderr(result)
     else:
         print(summary(result, args.out))
         print(f"  {result['steps_per_second']} steps/s; logs in {args.out}/logs/")

@@ -3,6 +3,7 @@ write its outputs."""
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 from typing import Any
@@ -76,7 +77,17 @@ def progress_observer(progress: Progress, cfg: RunConfig):
 def run_local(cfg: RunConfig, out_dir: Path, rerun: str | None = None,
               url: str | None = None, progress: Progress | None = None) -> dict[str, Any]:
     """Run ``cfg`` in mode fast or inproc in this process, stream telemetry, show the
-    progress (if given a ``progress``), write the outputs; returns result.json."""
+    progress (if given a ``progress``), write the outputs; returns result.json.
+
+    An earlier run's outputs in ``out_dir`` are removed first and config.json is written
+    before the first step. Ctrl-C, SIGTERM or SIGHUP stop the run at the next step boundary:
+    the outputs of the steps done are written (result.json with ``"partial": true``,
+    coverage.csv, events.csv, final_map.png), the telemetry is closed, and
+    :class:`~swarmrt.runtime.interrupt.Interrupted` is raised (the command exits 128 +
+    the signal). A second signal before the first step is done stops at once; one while the
+    outputs are written waits for them."""
+    from swarmrt.runtime.episode.outputs import clear_outputs, write_atomic
+    from swarmrt.runtime.interrupt import Interrupted, stop_signals
     from swarmrt.runtime.telemetry.sink import open_sink
 
     grid = resolve_env(cfg.run.env)
@@ -85,32 +96,88 @@ def run_local(cfg: RunConfig, out_dir: Path, rerun: str | None = None,
         raise ConfigError(f"run_local runs mode fast or inproc, not {mode!r}")
     rerun = rerun or cfg.telemetry.rerun
     out_dir.mkdir(parents=True, exist_ok=True)
-    sink = open_sink(rerun, out_dir, url or cfg.telemetry.url,
-                     f"{cfg.run.method}-{cfg.run.env}-{cfg.run.seed}", cfg.telemetry.decimation)
-    observers = [TelemetryObserver(sink, grid, cfg.robot.dt)]
-    if progress is not None:
-        observers.append(progress_observer(progress, cfg))
+    clear_outputs(out_dir)  # an earlier run's, never to be taken for this one's
+    write_atomic(out_dir / "config.json", json.dumps(cfg.to_dict(), indent=2) + "\n")
+    state: dict[str, Any] = {"stepping": False, "writing": False, "signal": None, "held": 0}
 
-    def observer(t: int, world: World, rec: EpisodeRecord, links: dict) -> None:
-        for observe in observers:
-            observe(t, world, rec, links)
+    def defer(signum: int) -> bool:
+        """Take a stop signal for the next step boundary, or (one) while the outputs are
+        being written for after them; before the first step, or a second one: stop at once."""
+        if state["writing"]:
+            state["held"] += 1
+        elif not state["stepping"] or state["signal"] is not None:
+            return False
+        if state["held"] > 1:
+            return False
+        state["signal"] = state["signal"] or signum
+        return True
 
+    runner = None
     started = time.perf_counter()
-    try:
-        if mode == "fast":
-            from swarmrt.runtime.episode.baselines import batched_runner
+    interrupted: KeyboardInterrupt | None = None
+    with stop_signals(defer):
+        sink = open_sink(rerun, out_dir, url or cfg.telemetry.url,
+                         f"{cfg.run.method}-{cfg.run.env}-{cfg.run.seed}",
+                         cfg.telemetry.decimation)
+        try:
+            observers = [TelemetryObserver(sink, grid, cfg.robot.dt)]
+            if progress is not None:
+                observers.append(progress_observer(progress, cfg))
 
-            runner = batched_runner(cfg, grid, [cfg.run.seed], on_step=observer)
-            rec = runner.run(cfg.run.steps)[0]
-        else:
-            from swarmrt.runtime.episode.inproc import InprocRunner
+            def observer(t: int, world: World, rec: EpisodeRecord, links: dict) -> None:
+                for observe in observers:
+                    observe(t, world, rec, links)
+                state["stepping"] = True
+                if state["signal"] is not None:  # a step boundary: the record is whole
+                    raise Interrupted(state["signal"])
 
-            runner = InprocRunner(cfg, grid, on_step=observer)
-            rec = runner.run(cfg.run.steps)
-    finally:
-        telemetry = sink.close()
-        if progress is not None:
-            progress.close()
-    rec.extra["wall_seconds"] = round(time.perf_counter() - started, 3)
-    rec.extra["telemetry"] = telemetry
-    return write_run(out_dir, grid, runner.world.explored_mask(0), rec, cfg.to_dict())
+            if mode == "fast":
+                from swarmrt.runtime.episode.baselines import batched_runner
+
+                runner = batched_runner(cfg, grid, [cfg.run.seed], on_step=observer)
+                rec = runner.run(cfg.run.steps)[0]
+            else:
+                from swarmrt.runtime.episode.inproc import InprocRunner
+
+                runner = InprocRunner(cfg, grid, on_step=observer)
+                rec = runner.run(cfg.run.steps)
+        except KeyboardInterrupt as err:
+            interrupted = err
+        finally:
+            state["writing"] = True  # a signal from here on waits for the outputs
+            telemetry = sink.close()
+            if progress is not None:
+                progress.close()
+        if interrupted is not None:
+            signum = getattr(interrupted, "signum", None) or state["signal"] or 2
+            if runner is None:
+                raise Interrupted(signum, "before the first step: no result (config.json "
+                                          f"in {out_dir}/)") from None
+            rec = _partial_record(runner, mode)
+        rec.extra["wall_seconds"] = round(time.perf_counter() - started, 3)
+        rec.extra["telemetry"] = telemetry
+        rec.extra["partial"] = interrupted is not None
+        result = write_run(out_dir, grid, runner.world.explored_mask(0), rec, cfg.to_dict())
+    if interrupted is not None:
+        raise Interrupted(signum, f"partial result ({result['steps']} of {cfg.run.steps} "
+                                  f"steps) in {out_dir}/") from None
+    if state["signal"] is not None:  # it came as the complete result was being written
+        raise Interrupted(state["signal"], f"after the last step: complete result in "
+                                           f"{out_dir}/")
+    return result
+
+
+def _partial_record(runner, mode: str) -> EpisodeRecord:
+    """The record of an interrupted runner: its steps so far (cut to the last whole step,
+    should the stop have come mid-step), with the totals its ``run`` would have added."""
+    if mode == "fast":
+        rec = runner.finish()[0]
+    else:
+        rec = runner.record
+        rec.collisions = int(runner.world.collisions[0].sum())
+        rec.extra["links"] = runner.links.as_dict()
+    lists = [rec.explored, rec.positions, rec.swarm_ids, rec.leaders]
+    whole = min(len(x) for x in lists if x) if any(lists) else 0
+    for x in lists:
+        del x[whole:]
+    return rec

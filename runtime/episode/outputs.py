@@ -31,6 +31,25 @@ def write_atomic(path: Path, data: str | bytes) -> None:
     os.replace(tmp, path)
 
 
+OUTPUT_FILES = ("result.json", "coverage.csv", "events.csv", "final_map.png", "config.json",
+                "run.rrd")
+"""The files a run writes into its output dir (the distributed launcher adds run.json and
+logs/): what :func:`clear_outputs` removes before a new run."""
+
+
+def clear_outputs(out_dir: Path) -> list[str]:
+    """Remove an earlier run's :data:`OUTPUT_FILES` from ``out_dir`` (files only: nothing
+    else, no directory), so that a run interrupted early never leaves them next to its own;
+    returns the names removed."""
+    removed = []
+    for name in OUTPUT_FILES:
+        path = out_dir / name
+        if path.is_symlink() or path.is_file():
+            path.unlink(missing_ok=True)
+            removed.append(name)
+    return removed
+
+
 def coverage_csv(rec: EpisodeRecord) -> str:
     """``step,explored_cells,exploration_rate``, one row per step (0 = deployment)."""
     out = io.StringIO()

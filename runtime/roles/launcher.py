@@ -3,7 +3,9 @@
 Starts a Zenoh router on a free 127.0.0.1 port, the sim, the system agent, the swarm-agent
 pool (one more than the most swarms, so a standby can take over), N robot processes and the
 telemetry bridge, each with its own log in ``OUT/logs/``; waits for the episode to end; and
-shuts everything down: at the end, on Ctrl-C, and when the sim or the router dies. When
+shuts everything down: at the end, on Ctrl-C, SIGTERM or SIGHUP (all three the same way: the
+sim writes its partial result, every child is reaped, the command exits 128 + the signal), and
+when the sim or the router dies. When
 another child dies the launcher says which role and where its log is; the run goes on
 (failover), and with ``restart_crashed`` the role is started again.
 
@@ -31,7 +33,6 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 import uuid
 from dataclasses import dataclass, field
@@ -41,6 +42,7 @@ from typing import Any
 from swarmrt.agents.policy import policy_for
 from swarmrt.runtime.bus.security import OBSERVER, TLS_ENV
 from swarmrt.runtime.config import RunConfig
+from swarmrt.runtime.interrupt import Interrupted, exit_code, stop_signals
 from swarmrt.runtime.progress import Progress
 
 STOP_GRACE = 5.0
@@ -155,15 +157,16 @@ class Launcher:
     def run(self) -> dict[str, Any]:
         """Run the episode; returns result.json's content."""
         from swarmrt.runtime.bus.transport import wait_listening
-        from swarmrt.runtime.episode.outputs import (
-            write_atomic,  # (matplotlib: not in the role processes)
+        from swarmrt.runtime.episode.outputs import (  # (matplotlib: not in the role processes)
+            clear_outputs,
+            write_atomic,
         )
 
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.logs.mkdir(exist_ok=True)
+        clear_outputs(self.out_dir)  # an earlier run's result.json, coverage.csv, ...
+        (self.out_dir / "run.json").unlink(missing_ok=True)  # and its run.json
         write_atomic(self.config_path, json.dumps(self.cfg.to_dict(), indent=2) + "\n")
-        (self.out_dir / "result.json").unlink(missing_ok=True)
-        (self.out_dir / "run.json").unlink(missing_ok=True)  # an earlier run's
         launched_at = time.time()
         if self.keys is None:
             print(f"swarmrt: plain mode: any local process can join this run on "
@@ -176,32 +179,40 @@ class Launcher:
         if self.keys is not None:
             info["tls"] = str(self.keys / OBSERVER)  # `swarmrt fault`'s and `status`'s
         code: int | None = None
-        _interruptible()
-        try:
-            self._start(self.children["router"])
-            wait_listening(self.endpoint, timeout=10.0)
-            # Fill the kernel cache before any role starts: a robot's wait for the sim's
-            # join answer is bounded by ready_timeout, and on a fresh machine compiling the
-            # kernels alone can take longer (a first `make run` lost every robot that way).
-            # With the cache warm this costs ~0.4 s.
-            warm_up(self.cfg)
-            for child in self.children.values():
-                if child.proc is None:
-                    self._start(child)
-            write_atomic(self.out_dir / "run.json", json.dumps(info, indent=2) + "\n")
-            code = self._watch()
-        except KeyboardInterrupt:
-            code = 130
-            raise
-        finally:
-            if self.progress is not None:
-                self.progress.close()
-            self._stop_all()  # also on Ctrl-C: the sim then leaves a partial result
-            if (self.out_dir / "run.json").exists():
-                write_atomic(self.out_dir / "run.json", json.dumps(
-                    {**info, "ended_at": round(time.time(), 3), "exit": code}, indent=2) + "\n")
+        interrupted: KeyboardInterrupt | None = None
+        with stop_signals():
+            try:
+                self._start(self.children["router"])
+                wait_listening(self.endpoint, timeout=10.0)
+                # Fill the kernel cache before any role starts: a robot's wait for the sim's
+                # join answer is bounded by ready_timeout, and on a fresh machine compiling
+                # the kernels alone can take longer (a first `make run` lost every robot that
+                # way). With the cache warm this costs ~0.4 s.
+                warm_up(self.cfg)
+                for child in self.children.values():
+                    if child.proc is None:
+                        self._start(child)
+                write_atomic(self.out_dir / "run.json", json.dumps(info, indent=2) + "\n")
+                code = self._watch()
+            except KeyboardInterrupt as err:  # Ctrl-C, SIGTERM, SIGHUP: the same stop
+                code = exit_code(err)
+                interrupted = err
+            finally:
+                if self.progress is not None:
+                    self.progress.close()
+                self._stop_all()  # also when interrupted: the sim then leaves a partial result
+                if (self.out_dir / "run.json").exists():
+                    write_atomic(self.out_dir / "run.json", json.dumps(
+                        {**info, "ended_at": round(time.time(), 3), "exit": code},
+                        indent=2) + "\n")
         result_path = self.out_dir / "result.json"
         sim_log = self.children["sim"].log_path
+        if interrupted is not None:
+            steps = json.loads(result_path.read_text())["steps"] if result_path.exists() \
+                else None
+            raise Interrupted(getattr(interrupted, "signum", signal.SIGINT), (
+                f"partial result ({steps} of {self.cfg.run.steps} steps) in {self.out_dir}/"
+                if steps is not None else f"no result; see {sim_log}")) from None
         if not result_path.exists():
             raise RunFailed(f"the sim exited with code {code} and wrote no result; see "
                             f"{sim_log}")
@@ -286,7 +297,8 @@ class Launcher:
     def _stop_all(self) -> None:
         """Stop everyone: a sim still running first (SIGTERM: it writes its partial result
         and the final clock), then give the roles a moment to exit by themselves (and the
-        telemetry to finish its file), then TERM, then KILL. A second Ctrl-C kills at once."""
+        telemetry to finish its file), then TERM, then KILL. A second Ctrl-C (SIGTERM, SIGHUP)
+        kills at once."""
         order = [c for c in self.children.values() if c.role != "router"]
         if "router" in self.children:
             order.append(self.children["router"])
@@ -331,15 +343,6 @@ def _signal(proc: subprocess.Popen, sig: int) -> None:
 def _wait(proc: subprocess.Popen, timeout: float) -> None:
     with contextlib.suppress(subprocess.TimeoutExpired):
         proc.wait(timeout=timeout)
-
-
-def _interruptible() -> None:
-    """Make SIGINT (Ctrl-C, ``kill -INT``) stop the run even when this process started with
-    it ignored, as a shell starts a background job (``swarmrt up &`` in a script): it is the
-    launcher's documented way to stop a run and keep its partial result."""
-    if threading.current_thread() is threading.main_thread() \
-            and signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
-        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def warm_up(cfg: RunConfig) -> None:
