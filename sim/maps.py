@@ -267,24 +267,12 @@ def _reachable(free: np.ndarray, seed: tuple[int, int]) -> np.ndarray:
 def _distance_cells(occupied: np.ndarray) -> np.ndarray:
     """Exact Euclidean distance, in cells, from each cell to the nearest obstacle cell.
 
-    Outside the grid counts as obstacle. A column pass gives the vertical distance g; the row
-    pass takes min over offsets k of k^2 + g(c+k)^2, stopping once k^2 exceeds every current
-    value, so it costs (largest clearance) vector operations.
-    """
-    occ = np.pad(occupied, 1, constant_values=True)
-    g = np.where(occ, 0, occ.shape[0]).astype(np.int64)
-    for r in range(1, g.shape[0]):
-        np.minimum(g[r], g[r - 1] + 1, out=g[r])
-    for r in range(g.shape[0] - 2, -1, -1):
-        np.minimum(g[r], g[r + 1] + 1, out=g[r])
-    g2 = g * g
-    d2 = g2.copy()
-    k = 1
-    while k * k < d2.max():
-        np.minimum(d2[:, k:], g2[:, :-k] + k * k, out=d2[:, k:])
-        np.minimum(d2[:, :-k], g2[:, k:] + k * k, out=d2[:, :-k])
-        k += 1
-    return np.sqrt(d2[1:-1, 1:-1].astype(float))
+    Outside the grid counts as obstacle. scipy's exact transform is linear in the cells (the
+    pass we had before cost one array operation per cell of the largest clearance: minutes
+    for a 2000 x 2000 open map), and gives the same values bit for bit on every map here."""
+    from scipy.ndimage import distance_transform_edt
+
+    return distance_transform_edt(~np.pad(occupied, 1, constant_values=True))[1:-1, 1:-1]
 
 
 # ---------------------------------------------------------------------------------------------
