@@ -432,35 +432,6 @@ def test_two_runs_at_once_and_nothing_left_behind(pair):
         assert run.pids() == {}
 
 
-def test_ctrl_c_stops_everything_with_a_partial_result(start):
-    """SIGINT to the launcher (Ctrl-C): the sim stops at the step boundary and writes what
-    it has, every process exits within seconds, nothing is left behind."""
-    cfg = small_config(steps=5000, runtime={"checkpoint_every": 5000})
-    run = start(cfg)
-    run.connect()
-    run.wait_step(40)
-    pids = run.pids()
-    assert len(pids) == cfg["run"]["robots"] + 3 + 3
-    sent = time.monotonic()
-    run.proc.send_signal(signal.SIGINT)
-    code = run.wait(timeout=RUN_TIMEOUT)
-    took = time.monotonic() - sent
-    assert code == 130, run.stderr.read_text()
-    assert "interrupted" in run.stderr.read_text()
-    assert took < 10.0, f"Ctrl-C took {took:.1f} s"
-    assert_gone(pids, timeout=2.0)
-    result = run.result()
-    assert result["partial"] is True
-    assert 40 <= result["steps"] < 5000
-    cov = rows(run.out / "coverage.csv")
-    assert len(cov) == result["steps"] + 1
-    assert "stopped (SIGTERM)" in run.log("sim")
-    # every role heard the final clock and exited by itself
-    logs = run.logs()
-    no_tracebacks(logs)
-    assert not [role for role, text in logs.items() if "simulator is gone" in text]
-
-
 def test_ctrl_c_stops_a_launcher_started_with_sigint_ignored(tmp_path):
     """``swarmrt up &`` from a script starts with SIGINT ignored (and Python then leaves it
     so); ``kill -INT`` still stops the run, with its partial result."""
@@ -475,34 +446,40 @@ def test_ctrl_c_stops_a_launcher_started_with_sigint_ignored(tmp_path):
         run.stop()
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
-def test_sigterm_and_sighup_stop_the_run_as_ctrl_c_does(start, sig):
-    """``kill`` (SIGTERM) or a closed terminal (SIGHUP) to the launcher takes Ctrl-C's path:
-    the sim writes its partial result, every child is reaped (none left re-parented to
-    init), run.json gets its exit and end, and the command exits 128 + the signal."""
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP])
+def test_a_stop_signal_stops_everything_with_a_partial_result(start, sig):
+    """Ctrl-C (SIGINT), ``kill`` (SIGTERM) or a closed terminal (SIGHUP) to the launcher: the
+    sim stops at the step boundary and writes what it has, every child is reaped within
+    seconds (none left re-parented to init), run.json gets its exit and end, every role heard
+    the final clock and exited by itself, and the command exits 128 + the signal."""
     cfg = small_config(steps=5000, runtime={"checkpoint_every": 5000})
     run = start(cfg)
     run.connect()
-    run.wait_step(20)
+    run.wait_step(40)
     pids = run.pids()
     assert len(pids) == cfg["run"]["robots"] + 3 + 3
+    sent = time.monotonic()
     run.proc.send_signal(sig)
     code = run.wait(timeout=RUN_TIMEOUT)
+    took = time.monotonic() - sent
     err = run.stderr.read_text()
     assert code == 128 + sig, err[-2000:]
     last = err.strip().splitlines()[-1]
     assert last.startswith(f"swarmrt up: interrupted ({signal.Signals(sig).name}); partial "
                            "result ("), last
-    assert_gone(pids)
+    assert took < 10.0, f"the stop took {took:.1f} s"
+    assert_gone(pids, timeout=2.0)
     assert run.pids() == {}
     result = run.result()
-    assert result["partial"] is True and 20 <= result["steps"] < 5000
+    assert result["partial"] is True and 40 <= result["steps"] < 5000
     assert f"({result['steps']} of 5000 steps)" in last
     assert len(rows(run.out / "coverage.csv")) == result["steps"] + 1
     info = json.loads((run.out / "run.json").read_text())
     assert info["exit"] == 128 + sig and info["ended_at"] > 0
     assert "stopped (SIGTERM)" in run.log("sim")
-    no_tracebacks(run.logs())
+    logs = run.logs()
+    no_tracebacks(logs)
+    assert not [role for role, text in logs.items() if "simulator is gone" in text]
 
 
 # -- exact or degraded ------------------------------------------------------------------------

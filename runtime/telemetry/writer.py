@@ -140,20 +140,14 @@ def telemetry_blueprint() -> rrb.Blueprint:
                 row_shares=[4, 1],
             ),
             rrb.Vertical(
-                rrb.TimeSeriesView(
+                *(rrb.TimeSeriesView(
                     origin="scalars",
-                    contents=f"scalars/{RATE_SCALAR}",
-                    name="exploration rate",
+                    contents=f"scalars/{scalar}",
+                    name=name,
                     axis_x=whole_run,
                     plot_legend=rrb.PlotLegend(visible=False),
-                ),
-                rrb.TimeSeriesView(
-                    origin="scalars",
-                    contents=f"scalars/{SWARM_COUNT_SCALAR}",
-                    name="swarm count",
-                    axis_x=whole_run,
-                    plot_legend=rrb.PlotLegend(visible=False),
-                ),
+                ) for scalar, name in ((RATE_SCALAR, "exploration rate"),
+                                      (SWARM_COUNT_SCALAR, "swarm count"))),
                 rrb.TimeSeriesView(
                     origin="scalars",
                     contents=[
