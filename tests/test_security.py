@@ -326,6 +326,26 @@ def test_keys_are_refused_over_keys_unless_forced_and_kept_with_keep(tmp_path):
         pki.issue(out, robots=1, pool=1, force=True, keep=True)
 
 
+def test_force_removes_only_what_an_issue_wrote_and_the_ignore_file_is_kept(tmp_path):
+    """--force used to remove every directory holding a cert.pem (another tool's certs), and
+    every issue wrote .gitignore over the directory's own."""
+    out = tmp_path / "proj"
+    (out / "webcerts").mkdir(parents=True)
+    (out / "webcerts" / "cert.pem").write_text("c")
+    (out / "webcerts" / "key.pem").write_text("k")
+    (out / ".gitignore").write_text("node_modules/\n")
+    pki.issue(out, robots=1, pool=1)  # not "already holds keys": webcerts is not ours
+    assert (out / ".gitignore").read_text() == "node_modules/\n"
+    (out / "robot-0" / "notes.txt").write_text("mine")  # a role directory with more in it
+    pki.issue(out, robots=1, pool=1, force=True)
+    assert (out / "webcerts" / "key.pem").read_text() == "k"
+    assert (out / "robot-0" / "notes.txt").read_text() == "mine"
+    assert (out / "swarm-agent-0" / "cert.pem").is_file()
+    with pytest.raises(ValueError, match="valid from 1 to"):
+        pki.issue(tmp_path / "long", robots=1, pool=1, days=99999999)
+    assert not (tmp_path / "long").exists()
+
+
 def test_keys_never_land_in_git(tmp_path):
     repo = tmp_path / "repo"
     repo.mkdir()

@@ -39,12 +39,15 @@ from swarmrt.runtime.bus.security import (
     ROUTER,
     Identity,
     TlsFiles,
+    identity,
     roster,
 )
 
 DEFAULT_ROUTER_HOSTS = ("localhost", "127.0.0.1", "router-body", "router-radio")
 """Names the router's certificate is valid for: this machine, and the compose routers."""
 DEFAULT_DAYS = 365
+MAX_DAYS = 100 * 366
+"""The longest validity ``--days`` may ask for (a date far past it is beyond X.509's 9999)."""
 CA_DIR = "ca"
 CA_KEY = "ca.key"
 ROSTER = "roster.json"
@@ -167,11 +170,40 @@ def _general_name(host: str):
 # -- the keys directory -------------------------------------------------------------------------
 
 
-def _held(out: Path) -> list[str]:
-    """The keys ``out`` already holds (relative paths)."""
+def _issued_dirs(out: Path) -> list[Path]:
+    """The directories of ``out`` an issue writes: ``ca/`` and one per identity (``router``,
+    ``robot-3``, ...), each holding nothing but the files an issue puts there. Anything else
+    (another tool's ``certs/`` with a cert.pem) is not ours: never held, never removed."""
     if not out.is_dir():
         return []
-    found = [*out.glob(f"*/{KEY_FILE}"), *out.glob(f"{CA_DIR}/{CA_KEY}")]
+    ours = []
+    for where in sorted(p for p in out.iterdir() if p.is_dir() and not p.is_symlink()):
+        if where.name == CA_DIR:
+            files = {CA_FILE, CA_KEY}
+        elif where.name == ROUTER or _is_identity_dir(where.name):
+            files = {CA_FILE, CERT_FILE, KEY_FILE}
+        else:
+            continue
+        names = {p.name for p in where.iterdir()}
+        if names and names <= files and all((where / n).is_file() for n in names):
+            ours.append(where)
+    return ours
+
+
+def _is_identity_dir(name: str) -> bool:
+    """Whether ``name`` is the directory of a role's certificate (``sim``, ``robot-3``)."""
+    head, _, number = name.rpartition("-")
+    try:
+        return identity(f"{head}/{number}" if head in ("robot", "swarm-agent") else name
+                        ).dirname == name
+    except ValueError:
+        return False
+
+
+def _held(out: Path) -> list[str]:
+    """The keys ``out`` already holds (relative paths)."""
+    found = [p for where in _issued_dirs(out) for p in (where / KEY_FILE, where / CA_KEY)
+             if p.is_file()]
     return sorted(str(p.relative_to(out)) for p in found)
 
 
@@ -208,8 +240,8 @@ def issue(out: Path, robots: int, pool: int, router_hosts: tuple[str, ...] | Non
     """
     if force and keep:
         raise ValueError("--force replaces every key, --keep keeps them: pass one")
-    if days < 1:
-        raise ValueError(f"--days {days}: certificates must be valid at least one day")
+    if not 1 <= days <= MAX_DAYS:
+        raise ValueError(f"--days {days}: certificates are valid from 1 to {MAX_DAYS} days")
     out = Path(out)
     if router_hosts is None:
         router_hosts = (keep and issued_hosts(out)) or DEFAULT_ROUTER_HOSTS
@@ -224,7 +256,9 @@ def issue(out: Path, robots: int, pool: int, router_hosts: tuple[str, ...] | Non
     wanted += [(who.dirname, who.name, ()) for who in identities]
     ca = _kept_authority(out, wanted) if keep else None
     out.mkdir(parents=True, exist_ok=True)
-    (out / ".gitignore").write_text("*\n")
+    ignore = out / ".gitignore"
+    if not ignore.exists():  # never one of the directory's own (`--out .` in a repository)
+        ignore.write_text("*\n")
     if force:
         _remove_issued(out)
     if ca is None:
@@ -338,9 +372,8 @@ def _complete(where: Path) -> bool:
 def _remove_issued(out: Path) -> None:
     """Remove what an earlier issue wrote (the CA and every certificate directory), nothing
     else."""
-    for where in [out / CA_DIR, *(p.parent for p in out.glob(f"*/{CERT_FILE}"))]:
-        if where.is_dir():
-            shutil.rmtree(where)
+    for where in _issued_dirs(out):
+        shutil.rmtree(where)
     (out / ROSTER).unlink(missing_ok=True)
 
 
