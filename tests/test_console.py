@@ -581,7 +581,11 @@ def dirs(tmp_path_factory):
                         ("dead", {"launcher_pid": _dead_pid()}),
                         ("unreachable", {"launcher_pid": os.getpid()}),
                         ("uncertified", {"launcher_pid": os.getpid(),
-                                         "tls": str(base / "no-keys" / "operator")})):
+                                         "tls": str(base / "no-keys" / "operator")}),
+                        # run.json fields of the wrong type used to end in a traceback
+                        ("bad-end", {"ended_at": "yesterday"}), ("far-end", {"ended_at": 1e300}),
+                        ("big-pid", {"launcher_pid": 99999999999}), ("tls-number", {"tls": 5}),
+                        ("endpoint-number", {"endpoint": 123})):
         out = base / name
         (out / "logs").mkdir(parents=True)
         (out / "config.json").write_text(json.dumps(cfg))
@@ -607,6 +611,11 @@ COMMANDS = [
     ("fault show --run {unreachable} --tls {empty}", 2, "--tls \\S+empty: no ca.pem"),
     ("status --run {ended} --tls {empty}", 2, "--tls \\S+empty: no ca.pem, cert.pem, key.pem"),
     ("fault show --run {ended}", 1, "has ended"),
+    *((f"status --run {{{name}}}", 1, f"run.json is not a run's run.json \\({field} is ")
+      for name, field in (("bad-end", "ended_at"), ("far-end", "ended_at"),
+                          ("big-pid", "launcher_pid"), ("tls-number", "tls"),
+                          ("endpoint-number", "endpoint"))),
+    ("fault loss --loss 0.1 --run {big-pid}", 1, "launcher_pid is 99999999999"),
     ("fault loss --loss 0.3 --run {ended}", 1, "has ended"),
     ("fault heal --run {empty}", 1, "no run in .*empty: it holds no run.json"),
     ("fault partition --between robot/1 system --run {dead}", 1, "is not running"),

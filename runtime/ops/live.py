@@ -19,6 +19,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from swarmrt.runtime.ops import netfault
 
@@ -74,12 +75,8 @@ def _local(directory: Path, run_id: str | None, tls: Path | None) -> RunAddress:
     if not path.exists():
         raise OpsError(f"no run in {directory}: it holds no run.json (start one with "
                        f"`swarmrt up --out {directory}`, or name a compose run with --project)")
-    try:
-        info = json.loads(path.read_text())
-        endpoint, found_id = info["endpoint"], info["run_id"]
-    except (OSError, ValueError, KeyError, TypeError) as err:
-        raise OpsError(f"{path} is not a run's run.json ({type(err).__name__}: {err}); is "
-                       f"{directory} the output directory of `swarmrt up`?") from None
+    info = _run_json(path, directory)
+    endpoint, found_id = info["endpoint"], info["run_id"]
     if info.get("ended_at") is not None:
         ended = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(info["ended_at"]))
         raise OpsError(f"the run in {directory} ({found_id}) has ended: at {ended}, exit "
@@ -92,6 +89,38 @@ def _local(directory: Path, run_id: str | None, tls: Path | None) -> RunAddress:
     found_tls = Path(info["tls"]) if info.get("tls") else None
     return RunAddress(endpoint, run_id or found_id, f"the run in {directory} ({found_id})",
                       hint, tls or found_tls)
+
+
+_RUN_JSON_TYPES = {"endpoint": (str,), "run_id": (str,), "tls": (str, type(None)),
+                   "ended_at": (int, float, type(None)), "launcher_pid": (int, type(None))}
+"""The fields of run.json this module reads, and the types each may have."""
+
+
+def _run_json(path: Path, directory: Path) -> dict[str, Any]:
+    """``path`` read and checked: its fields of the right types, a launcher pid and an end
+    time that can be one; else OpsError."""
+    def bad(why: str) -> OpsError:
+        return OpsError(f"{path} is not a run's run.json ({why}); is {directory} the output "
+                        f"directory of `swarmrt up`?")
+
+    try:
+        info = json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise bad(f"{type(err).__name__}: {err}") from None
+    if not isinstance(info, dict):
+        raise bad(f"it holds a {type(info).__name__}, not a map")
+    for name, types in _RUN_JSON_TYPES.items():
+        if name not in info and type(None) not in types:
+            raise bad(f"no {name}")
+        value = info.get(name)
+        if isinstance(value, bool) or not isinstance(value, types):
+            raise bad(f"{name} is {value!r}")
+    ended, pid = info.get("ended_at"), info.get("launcher_pid")
+    if ended is not None and not 0 <= ended < 2**33:  # a time of this era, in seconds
+        raise bad(f"ended_at is {ended!r}")
+    if pid is not None and not 0 < pid < 2**31:
+        raise bad(f"launcher_pid is {pid!r}")
+    return info
 
 
 def _compose(project: str, run_id: str | None, tls: Path | None) -> RunAddress:
