@@ -255,3 +255,19 @@ def test_every_numeric_config_key_has_a_range() -> None:
                  if type(getattr(getattr(defaults, section.name), key.name)) in (int, float)
                  and (section.name, key.name) not in config._BOUNDS]
     assert unbounded == []
+
+
+@pytest.mark.parametrize("url, says", [
+    ("http://x:1", "expected rerun+http://HOST:PORT/proxy"),
+    ("rerun+http://127.0.0.1:99999/proxy", "the port must be in 0..65535"),
+])
+def test_a_bad_telemetry_url_is_refused_before_an_earlier_runs_outputs_go(tmp_path, capsys, url,
+                                                                           says):
+    out = tmp_path / "run"
+    assert main(["run", "--steps", "10", "--robots", "4", "--out", str(out), "-q"]) == 0
+    before = sorted(p.name for p in out.iterdir())
+    capsys.readouterr()
+    assert main(["run", "--steps", "10", "--robots", "4", "--out", str(out), "-q",
+                 "--rerun", "connect", "--url", url]) == 2
+    assert says in capsys.readouterr().err
+    assert sorted(p.name for p in out.iterdir()) == before

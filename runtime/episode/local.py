@@ -88,13 +88,14 @@ def run_local(cfg: RunConfig, out_dir: Path, rerun: str | None = None,
     outputs are written waits for them."""
     from swarmrt.runtime.episode.outputs import clear_outputs, write_atomic
     from swarmrt.runtime.interrupt import Interrupted, stop_signals
-    from swarmrt.runtime.telemetry.sink import open_sink
+    from swarmrt.runtime.telemetry.sink import check_sink, open_sink
 
     grid = resolve_env(cfg.run.env)
     mode = cfg.run.mode
     if mode not in ("fast", "inproc"):
         raise ConfigError(f"run_local runs mode fast or inproc, not {mode!r}")
     rerun = rerun or cfg.telemetry.rerun
+    check_sink(rerun, url or cfg.telemetry.url, cfg.telemetry.decimation)  # before any output goes
     out_dir.mkdir(parents=True, exist_ok=True)
     clear_outputs(out_dir)  # an earlier run's, never to be taken for this one's
     write_atomic(out_dir / "config.json", json.dumps(cfg.to_dict(), indent=2) + "\n")

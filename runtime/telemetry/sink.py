@@ -388,6 +388,13 @@ def _check_args(
             raise ValueError(f"telemetry {name} must be >= 1, got {value}")
 
 
+def check_sink(mode: str, url: str | None, decimation: int) -> None:
+    """Raise ValueError, as :func:`open_sink` would, for arguments it refuses (before a run
+    touches its outputs)."""
+    _check_args(mode, Path("."), url or None, decimation, queue_size=1, explored_every=1,
+                trail_length=1)
+
+
 def open_sink(mode: str, out_dir: Path, url: str | None, recording_id: str,
               decimation: int) -> TelemetrySink:
     """A telemetry sink for ``mode`` (save / spawn / connect / web / off)."""

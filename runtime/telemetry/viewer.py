@@ -47,7 +47,11 @@ def url_address(url: str) -> tuple[str, int]:
             "(scheme rerun://, rerun+http:// or rerun+https://)"
         )
     default = 80 if parts.scheme == "rerun+http" else 443
-    return parts.hostname, parts.port or default
+    try:
+        port = parts.port
+    except ValueError:  # urllib's "Port out of range 0-65535" names no url
+        raise ValueError(f"telemetry url {url!r}: the port must be in 0..65535") from None
+    return parts.hostname, port or default
 
 
 def rerun_command() -> list[str]:
