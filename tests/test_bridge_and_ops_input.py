@@ -58,7 +58,7 @@ def _frame(scalars: dict, explored: list[int] = ()) -> bytes:
 def test_a_frame_whose_scalar_is_not_a_number_is_a_counted_rejection_logged_once(caplog):
     rejections = codec.Rejections()
     sink = FakeSink()
-    bridge = Bridge(sink, resolve_env("cave:1"), rejections)
+    bridge = Bridge(sink, resolve_env("cave:1"), rejections, dt=0.1)
     key = "swarmrt/t1/telemetry/frame"
     bad = [{"x": None}, {"x": [1.0]}, {"x": {"a": 1}}, {"x": "1.5"}, {"x": True}]
     with caplog.at_level(logging.WARNING, logger="swarmrt"):

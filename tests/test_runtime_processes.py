@@ -66,11 +66,12 @@ def _last_write(out: Path) -> float:
 
 
 def _finish(proc: subprocess.Popen, out: Path) -> str:
-    """Wait for ``swarmrt up`` to exit 0, for as long as its run makes progress."""
+    """Wait for ``swarmrt up`` to exit 0, for as long as its run makes progress; its stderr
+    (and its stdout in ``proc.stdout_text``)."""
     quiet_since, seen = time.monotonic(), _last_write(out)
     while True:
         try:
-            _, err = proc.communicate(timeout=2.0)
+            proc.stdout_text, err = proc.communicate(timeout=2.0)
             break
         except subprocess.TimeoutExpired:
             if _last_write(out) != seen:
@@ -240,3 +241,30 @@ def test_a_bad_log_level_is_reported_and_the_role_runs(level: str, logged: bool)
                           env={**os.environ, "SWARMRT_LOG": level}, timeout=120)
     assert done.returncode == 7 and "probe INFO ran" in done.stderr, done.stderr
     assert ("is not a level" in done.stderr) is logged, done.stderr
+
+
+def test_the_telemetry_of_a_distributed_run_is_counted_in_its_result(tmp_path: Path,
+                                                                      monkeypatch) -> None:
+    """The telemetry process's counts reach result.json (they were only in its log, so a
+    recording that could not be written went unnoticed), and its events carry sim_time, the
+    column the event log shows."""
+    from swarmrt.runtime.telemetry.writer import read_rrd
+
+    monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "xdg-config"))
+    monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path / "xdg-data"))
+    good, bad = tmp_path / "good", tmp_path / "bad"
+    (bad / "run.rrd").mkdir(parents=True)  # cannot be written
+    # seed 22: the swarm of 20 branches at step 60 in Environment A (test_telemetry_run.py)
+    for out, robots, steps in ((good, 20, 70), (bad, 4, 20)):
+        proc = _up(out, steps, args=["--env", "A", "--method", "B", "--robots", str(robots),
+                                     "--seed", "22", "--rerun", "save"])
+        _finish(proc, out)
+        assert ("WARNING: telemetry failed" in proc.stdout_text) == (out == bad), \
+            proc.stdout_text
+    ok = json.loads((good / "result.json").read_text())["telemetry"]
+    assert ok["errors"] == 0 and ok["frames_logged"] > 0
+    failed = json.loads((bad / "result.json").read_text())["telemetry"]
+    assert failed["errors"] > 0 and failed["frames_logged"] == 0
+    tables = read_rrd(good / "run.rrd")
+    assert "/events/branch" in tables
+    assert "sim_time" in tables["/events/branch"].column_names

@@ -32,7 +32,7 @@ def write_atomic(path: Path, data: str | bytes) -> None:
 
 
 OUTPUT_FILES = ("result.json", "coverage.csv", "events.csv", "final_map.png", "config.json",
-                "run.rrd")
+                "run.rrd", "telemetry.json")
 """The files a run writes into its output dir (the distributed launcher adds run.json and
 logs/): what :func:`clear_outputs` removes before a new run."""
 

@@ -220,10 +220,28 @@ class Launcher:
         if code != 0:
             raise RunFailed(f"the sim exited with code {code}; partial results "
                             f"({result['steps']} steps) in {self.out_dir}; see {sim_log}")
+        telemetry = self._telemetry_stats()
+        if telemetry is not None:  # the sim wrote result.json before the telemetry ended
+            result["telemetry"] = telemetry
+            write_atomic(result_path, json.dumps(result, indent=2) + "\n")
         result["launcher_seconds"] = round(time.perf_counter() - started, 2)
         if "started_at" in result:
             result["startup_seconds"] = round(result["started_at"] - launched_at, 2)
         return result
+
+    def _telemetry_stats(self) -> dict[str, Any] | None:
+        """The telemetry process's counts (its TELEMETRY_STATS file), if it ran and left them."""
+        from swarmrt.runtime.roles.telemetry_bridge import TELEMETRY_STATS
+
+        if "telemetry" not in self.children:
+            return None
+        try:
+            stats = json.loads((self.out_dir / TELEMETRY_STATS).read_text())
+        except (OSError, ValueError):
+            return {"errors": 1, "frames_logged": 0,
+                    "detail": f"the telemetry process left no {TELEMETRY_STATS}: see "
+                              f"{self.children['telemetry'].log_path}"}
+        return stats if isinstance(stats, dict) else None
 
     def _watch(self) -> int:
         """Poll the children until the sim exits; report (and maybe restart) crashed roles;

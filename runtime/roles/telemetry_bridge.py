@@ -8,7 +8,9 @@ in-process modes use. It exits when the sim's final clock arrives or the sim is 
 
 from __future__ import annotations
 
+import json
 import logging
+import os
 from pathlib import Path
 from typing import Any
 
@@ -46,9 +48,10 @@ def event_message(event: dict[str, Any]) -> bytes:
 class Bridge:
     """Decodes telemetry messages and logs them to a sink (on the node's receive path)."""
 
-    def __init__(self, sink, grid, rejections: codec.Rejections) -> None:
+    def __init__(self, sink, grid, rejections: codec.Rejections, dt: float) -> None:
         self.sink = sink
         self.grid = grid
+        self.dt = dt  # an event's sim_time: the event log shows it, as in modes fast and inproc
         self.rejections = rejections
         self.mask = np.zeros(grid.rows * grid.cols, dtype=bool)
         sink.log_map(grid.occupied, grid.explorable, grid.resolution)
@@ -93,7 +96,8 @@ class Bridge:
     def on_event(self, key: str, payload: bytes) -> None:
         msg = self.rejections.decode("telemetry", key, payload, "event")
         if msg is not None:
-            self.sink.log_event(msg["step"], msg["kind"], msg["detail"])
+            self.sink.log_event(msg["step"], msg["kind"], msg["detail"],
+                                sim_time=msg["step"] * self.dt)
 
 
 def run_telemetry(endpoint: str, run_id: str, config: Path, out_dir: Path, mode: str,
@@ -114,7 +118,7 @@ def run_telemetry(endpoint: str, run_id: str, config: Path, out_dir: Path, mode:
         raise
     token = None
     try:
-        bridge = Bridge(sink, grid, node.rejections)
+        bridge = Bridge(sink, grid, node.rejections, cfg.robot.dt)
         node.on(node.keys.telemetry("frame"), bridge.on_frame)
         node.on(node.keys.telemetry("event"), bridge.on_event)
         node.answer_probes()
@@ -127,10 +131,26 @@ def run_telemetry(endpoint: str, run_id: str, config: Path, out_dir: Path, mode:
         node.bus.close()
         stats = sink.close()
     log.info("telemetry done: %s", stats)
+    _write_stats(out_dir, stats)
     rejected = node.rejections.as_dict()
     if rejected:  # the lockstep does not wait for this role, so its counts are not in result.json
         log.warning("telemetry rejected messages: %s", rejected)
     return 0
+
+
+TELEMETRY_STATS = "telemetry.json"
+"""What the telemetry process leaves in the output directory at its end: the sink's counts
+(frames logged and dropped, errors), which the launcher puts into result.json's telemetry."""
+
+
+def _write_stats(out_dir: Path, stats: dict[str, Any]) -> None:
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        tmp = out_dir / f".{TELEMETRY_STATS}.{os.getpid()}.tmp"
+        tmp.write_text(json.dumps(stats, indent=2) + "\n")
+        os.replace(tmp, out_dir / TELEMETRY_STATS)
+    except OSError as err:  # the counts are also in this role's log
+        log.error("cannot write %s: %s", out_dir / TELEMETRY_STATS, err)
 
 
 def final_heard(node) -> bool:
