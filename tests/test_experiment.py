@@ -437,7 +437,7 @@ def test_degraded_runs_are_marked_in_runs_csv_and_counted_in_summary_md() -> Non
     runs = [{"env": "A", "method": "B", "episode": i, "seed": i,
              "result": {**result, "lockstep": lockstep}}
             for i, lockstep in enumerate(["exact", "degraded"])]
-    rows = list(csv.DictReader(io.StringIO(runs_csv(runs))))
+    rows = list(csv.DictReader(io.StringIO(runs_csv(runs, 0))))
     assert [r["lockstep"] for r in rows] == ["exact", "degraded"]
     rate = {"mean": 0.5, "median": 0.5, "q1": 0.5, "q3": 0.5, "iqr": 0.0}
     reached = {"median": 10.0, "reached": 2, "of": 2}

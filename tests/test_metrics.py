@@ -120,3 +120,46 @@ def test_runs_shorter_than_the_window_never_stall():
 def test_stall_step_window_must_be_positive():
     with pytest.raises(ValueError, match="window must be >= 1"):
         stall_step([0.0, 0.1], window=0)
+
+
+def _window(start: int, gain: int, steps: int = STALL_WINDOW) -> np.ndarray:
+    """Explored cells: ``start`` for ``steps`` steps, then ``start + gain``."""
+    return np.r_[np.full(steps, start), start + gain]
+
+
+def test_a_gain_of_exactly_half_a_point_is_growth_not_a_stall():
+    # Environment A: 12800 cells, 0.5 points = 64 cells. Float rates subtracted gave a gain
+    # a hair under 0.005 for many start levels, flagging growth of exactly 0.5 points.
+    n = 12800
+    for start in range(0, 10_000, 7):
+        cells = _window(start, 64)
+        assert stall_step(cells, explorable=n) is None, start
+        assert stall_step(exploration_rate(cells, n)) is None, start
+        assert stall_step(_window(start, 63), explorable=n) == STALL_WINDOW, start
+        assert stall_step(exploration_rate(_window(start, 63), n)) == STALL_WINDOW, start
+
+
+@pytest.mark.parametrize("n", [200, 1000, 1400, 11106, 12800, 16526, 10**6, 10**9 - 1])
+def test_float_rates_decide_as_the_cell_counts_do(n):
+    rng = np.random.default_rng(n)
+    edge = -(-n // 200)  # the least gain that is not a stall: 200 * gain >= n
+    for start in rng.integers(0, int(0.8 * n) - edge, 200):
+        for gain in (edge - 1, edge, edge + 1):
+            cells = _window(int(start), gain)
+            exact = stall_step(cells, explorable=n)
+            assert exact == (STALL_WINDOW if 200 * gain < n else None)
+            assert stall_step(exploration_rate(cells, n)) == exact
+
+
+def test_the_80_percent_ceiling_is_exact_in_cells():
+    n = 12800  # 80 % = 10240 cells: at 10240 finishing, at 10239 still stalled
+    assert stall_step(np.full(STALL_WINDOW + 1, 10240), explorable=n) is None
+    assert stall_step(np.full(STALL_WINDOW + 1, 10239), explorable=n) == STALL_WINDOW
+    assert stall_step(exploration_rate(np.full(STALL_WINDOW + 1, 10240), n)) is None
+
+
+def test_cell_counts_must_be_counts():
+    with pytest.raises(ValueError, match="explorable must be a positive integer"):
+        stall_step([0, 1], explorable=0)
+    with pytest.raises(ValueError, match="explored cell counts"):
+        stall_step([0.5, 0.6], explorable=10)

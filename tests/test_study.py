@@ -177,7 +177,8 @@ def test_every_scenario_config_runs_in_process(path):
     """Each scenario is a plain run config: `swarmrt run --config` takes it."""
     from swarmrt.runtime.config import load
 
-    cfg = load(path, {"run": {"method": "B", "robots": 8, "mode": "inproc"}})
+    # 20 robots: swarm_split names robots 10-19 (a run without them refuses the rule)
+    cfg = load(path, {"run": {"method": "B", "robots": 20, "mode": "inproc"}})
     rec = InprocRunner(cfg, builtin_map("A")).run(30)
     assert rec.steps == 30
 

@@ -55,7 +55,7 @@ class EpisodeRecord:
         rates = self.rates()
         final = float(rates[-1]) if len(rates) else 0.0
         kinds = [e["kind"] for e in self.events]
-        stalled_at = stall_step(rates)
+        stalled_at = stall_step(self.explored, explorable=self.n_explorable)
         out = {
             "final_exploration_rate": final,
             "steps_to_50": steps_to_rate(rates, 0.5),

@@ -5,7 +5,9 @@ coverage rate of approximately 50–60% in Environment A." We read it as: run Me
 Environment A for several seeds, take the median exploration-rate curve R_med(t) over the
 episodes, and choose the smallest T with R_med(T) in [low, high], aiming for the middle of the
 band: T is the first step at which R_med reaches (low + high) / 2. If the middle is not
-reached within ``max_steps`` but the band is, T is the first step of the curve's maximum.
+reached within ``max_steps`` but the band is, T is the first step of the curve's maximum. If no
+step is in the band (not reached, or jumped over from below it to above it in one step), there
+is no T and the report says which.
 
 All episodes run in ONE batched :class:`swarmrt.runtime.episode.fast.FastRunner` (one world per
 seed, seeds ``[run] seed + k``), in chunks of steps, stopping early once R_med passes ``high``.
@@ -31,8 +33,9 @@ CHUNK = 250
 
 
 def choose_steps(median: np.ndarray, low: float, high: float) -> int | None:
-    """The T of the rule for a median curve ``median[t]`` (t = 0..), or None if the band
-    [low, high] is never reached."""
+    """The T of the rule for a median curve ``median[t]`` (t = 0..), or None if no step has
+    R_med in the band [low, high]: it is never reached, or jumped over in one step
+    (:func:`no_steps_advice` tells which)."""
     target = (low + high) / 2.0
     hit = np.flatnonzero(median >= target)
     if hit.size and median[hit[0]] <= high:
@@ -44,13 +47,25 @@ def choose_steps(median: np.ndarray, low: float, high: float) -> int | None:
     return int(in_band[np.flatnonzero(median[in_band] == best)[0]])
 
 
+def no_steps_advice(median: np.ndarray, low: float, high: float, done: int) -> str:
+    """Why :func:`choose_steps` found no T, and what to do about it."""
+    above = np.flatnonzero(median > high)
+    if above.size:
+        t = int(above[0])
+        before = f"{median[t - 1]:.1%} at step {t - 1}" if t else "the deployment"
+        return (f"no step has the median in [{low:.0%}, {high:.0%}]: it jumps over the band "
+                f"from {before} to {median[t]:.1%} at step {t}; more --episodes (a smoother "
+                "median) or a wider band")
+    return f"the median reached only {median.max():.1%} in {done} steps; raise --max-steps"
+
+
 def calibrate(cfg: RunConfig, episodes: int = 8, low: float = 0.50, high: float = 0.60,
               max_steps: int = 8000, chunk: int = CHUNK, config: str | Path | None = None
               ) -> dict[str, Any]:
     """Find T for ``cfg`` (its method and environment; the CLI sets Method A, env A);
     ``config``: the run-config file ``cfg`` was read from, if any (for the command).
 
-    Returns the chosen ``steps`` (None if the band is not reached: raise ``max_steps``), the
+    Returns the chosen ``steps`` (None if no step is in the band; ``advice`` says why), the
     median curve's value there, the per-episode spread at T (values, quartiles, min, max),
     when the median enters and leaves the band, a coarse median curve, the seeds, the wall
     time and the command that reproduces the result.
@@ -104,8 +119,7 @@ def calibrate(cfg: RunConfig, episodes: int = 8, low: float = 0.50, high: float 
         "command": command,
     }
     if steps is None:
-        report["advice"] = (f"the median reached only {median.max():.1%} in {done} steps; "
-                            "raise --max-steps")
+        report["advice"] = no_steps_advice(median, low, high, done)
     else:
         at = curves[:, steps]
         q1, med, q3 = quartiles(at)

@@ -25,15 +25,17 @@ Outputs in OUT:
   explored cells per step, the hash of its effective config), written atomically by the
   worker as soon as its batch ends; ``runs/<env>-<method>-<seed>.npz`` holds the trajectory
   of the first episode of each method x environment, for Fig. 7;
-- ``experiment.json``: the effective config and its hash per environment x method;
+- ``experiment.json``: the effective config and its hash per environment x method, and the
+  :func:`code_fingerprint` of the code that made the runs;
 - ``runs.csv`` (one row per run), ``summary.json``, ``summary.md`` (see :func:`summarise`);
 - ``fig6_final_rates.png``, ``fig6_progress.png``, ``fig7_<env>_<method>.png``.
 
 Resuming: a run whose json exists with the same config hash is not run again, so an
 interrupted experiment continues where it stopped and a finished one only redraws its
 summary. More episodes, methods or environments extend the directory; a changed run config
-(say another ``steps``) into the same directory is an error, because its runs would not be
-comparable with the ones already there.
+(say another ``steps``, a redrawn map file: :func:`hashed_config`) into the same directory is
+an error, because its runs would not be comparable with the ones already there, and so is other
+code (:func:`code_fingerprint`, as for a study).
 """
 
 from __future__ import annotations
@@ -64,7 +66,7 @@ from swarmrt.runtime.episode.record import EpisodeRecord
 from swarmrt.runtime.lab.checks import check_int, check_names, env_label
 from swarmrt.runtime.lab.stats import mann_whitney_u, quartiles
 from swarmrt.runtime.progress import Progress
-from swarmrt.sim.maps import MapError, resolve_env
+from swarmrt.sim.maps import BUILTIN_NAMES, MapError, _parse_ros_yaml, resolve_env
 
 DEFAULT_SEED = 1000
 DEFAULT_BATCH = 20
@@ -227,14 +229,42 @@ def hashed_config(cfg: RunConfig) -> dict[str, Any]:
     """The part of a run config that decides its result, seed left out (it names the run).
 
     For Method C that includes the policy file's content (``policy_sha256``): a retrained
-    policy in the same file changes every trajectory while the config stays the same."""
+    policy in the same file changes every trajectory while the config stays the same; for an
+    environment read from a map file, the map's content (``map_sha256``, :func:`map_digest`)."""
     data = cfg.to_dict()
     for name in _UNHASHED:
         data.pop(name, None)
     data["run"] = {k: v for k, v in data["run"].items() if k != "seed"}
     if cfg.run.method == "C":
         data["policy_sha256"] = _policy_digest(cfg)
+    if not is_builtin_env(cfg.run.env):
+        data["map_sha256"] = map_digest(cfg.run.env)
     return data
+
+
+def is_builtin_env(env: str) -> bool:
+    """Whether ``env`` is made by the code alone (``A``, ``B``, ``C``, ``cave:SEED``), not
+    read from a map file (whose content the config hash then has to include)."""
+    text = str(env).strip()
+    return text.upper() in BUILTIN_NAMES or text.lower().startswith("cave:")
+
+
+def map_digest(env: str) -> str:
+    """sha256 of a map file's content: a ROS YAML and the image it names, or a plain image.
+    A redrawn map in the same file changes every run while the config stays the same."""
+    path = Path(str(env).strip())
+    digest = hashlib.sha256()
+    try:
+        digest.update(path.read_bytes())
+        if path.suffix.lower() in (".yaml", ".yml"):
+            image = _parse_ros_yaml(path.read_text(encoding="utf-8"), path).get("image")
+            if not isinstance(image, str) or not image:
+                raise ExperimentError(f"map {path}: missing key 'image'")
+            digest.update(b"\0image\0" + image.encode())
+            digest.update((path.parent / image).read_bytes())
+    except (OSError, UnicodeDecodeError, MapError) as err:
+        raise ExperimentError(f"map {env}: {getattr(err, 'strerror', None) or err}") from None
+    return digest.hexdigest()[:16]
 
 
 def _policy_digest(cfg: RunConfig) -> str:
@@ -254,13 +284,19 @@ def config_hash(cfg: RunConfig) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
+_DIGESTS = {"policy_sha256": "Method C's policy file", "map_sha256": "the map file"}
+"""The file contents a config hash includes (:func:`hashed_config`), as errors name them."""
+
+
 def _differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
     out = []
     for section in sorted(set(old) | set(new)):
         a, b = old.get(section, {}), new.get(section, {})
         if not isinstance(a, dict) or not isinstance(b, dict):
             if a != b:
-                out.append(f"[{section}]: {a!r} there, {b!r} here")
+                what = _DIGESTS.get(section)
+                out.append(f"{what}'s content: {section} {a!r} there, {b!r} here"
+                           if what else f"[{section}]: {a!r} there, {b!r} here")
             continue
         for key in sorted(set(a) | set(b)):
             if a.get(key) != b.get(key):
@@ -274,21 +310,61 @@ def _mismatch(out: Path, pair: str, old: dict[str, Any] | None, new: dict[str, A
             f"Use another --out directory, or delete {out} to start over")
 
 
+DYNAMICS = ("swarmrt.sim", "swarmrt.agents", "swarmrt.runtime.episode",
+            "swarmrt.runtime.bus.impairment", "swarmrt.runtime.config")
+"""The code a run's trajectory depends on (the world, the agents, the runners, the radio)."""
+
+
+def code_fingerprint() -> str:
+    """A hash of the source of :data:`DYNAMICS`: runs made by other code do not compare with
+    these (a changed kernel changes every trajectory while every config stays the same). A
+    retrained Method C policy is caught per pair or cell instead: Method C's config hash
+    includes the policy file's content (:func:`hashed_config`), so the A and B runs stay
+    valid when only the policy changes."""
+    import importlib.util
+
+    digest = hashlib.sha256()
+    for name in DYNAMICS:
+        spec = importlib.util.find_spec(name)
+        if spec is None or spec.origin is None:
+            raise ExperimentError(f"cannot find the source of {name}")
+        origin = Path(spec.origin)
+        files = sorted(origin.parent.rglob("*.py")) if origin.name == "__init__.py" \
+            else [origin]
+        for f in files:
+            digest.update(f.relative_to(origin.parent).as_posix().encode())
+            digest.update(f.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def other_code(out: Path, recorded: str | None, code: str) -> str:
+    """The error for an OUT whose runs were made by other code (experiments and studies)."""
+    return (f"{out} holds runs made by other code (dynamics {recorded or 'unrecorded'}, this "
+            f"swarmrt's {code}): they would not compare. Use another --out directory, or "
+            f"delete {out} to start over")
+
+
 def _check_manifest(out: Path, configs: dict[str, tuple[str, dict[str, Any]]]) -> None:
-    """Compare with OUT/experiment.json, then record the union of both."""
+    """Compare with OUT/experiment.json (the same code, the same config of every pair
+    already there), then record the code and the union of the pairs."""
     path = out / "experiment.json"
     old: dict[str, Any] = {}
+    code = code_fingerprint()
     if path.exists():
         try:
-            old = json.loads(path.read_text())["pairs"]
+            doc = json.loads(path.read_text())
+            old = doc["pairs"]
         except (ValueError, KeyError, TypeError):
             raise ExperimentError(f"{path} is not an experiment manifest; use another --out "
                                   f"directory, or delete {out}") from None
+        if old and doc.get("code") != code:
+            raise ExperimentError(other_code(out, doc.get("code"), code))
     for pair, (h, data) in configs.items():
         if pair in old and old[pair]["hash"] != h:
             raise ExperimentError(_mismatch(out, pair, old[pair].get("config"), data))
     merged = {**old, **{p: {"hash": h, "config": d} for p, (h, d) in configs.items()}}
-    write_atomic(path, json.dumps({"pairs": merged}, indent=2, sort_keys=True) + "\n")
+    write_atomic(path, json.dumps({"code": code, "pairs": merged}, indent=2, sort_keys=True)
+                 + "\n")
 
 
 # -- one worker task -----------------------------------------------------------------------
@@ -750,15 +826,17 @@ def markdown_summary(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def runs_csv(runs: list[dict[str, Any]]) -> str:
-    """runs.csv: one row per run, columns :data:`RUNS_CSV_COLUMNS`."""
+def runs_csv(runs: list[dict[str, Any]], first_seed: int) -> str:
+    """runs.csv: one row per run, columns :data:`RUNS_CSV_COLUMNS`. ``episode`` is the run's
+    index in this experiment, ``seed - first_seed`` (episode k uses seed + k), not the one
+    in its file: a run reused from an experiment with another first seed keeps that one."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(RUNS_CSV_COLUMNS)
     for run in runs:
         r = run["result"]
-        row = {**r, "env": run["env"], "method": run["method"], "episode": run["episode"],
-               "seed": run["seed"]}
+        row = {**r, "env": run["env"], "method": run["method"],
+               "episode": int(run["seed"]) - first_seed, "seed": run["seed"]}
         w.writerow(["" if row.get(c) is None else row.get(c) for c in RUNS_CSV_COLUMNS])
     return buf.getvalue()
 
@@ -773,7 +851,7 @@ def write_outputs(exp: Experiment, runs: list[dict[str, Any]], summary: dict[str
     )
 
     out = exp.out
-    write_atomic(out / "runs.csv", runs_csv(runs))
+    write_atomic(out / "runs.csv", runs_csv(runs, exp.seed))
     write_atomic(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     write_atomic(out / "summary.md", markdown_summary(summary))
     finals: dict[str, dict[str, list[float]]] = {}
@@ -793,6 +871,12 @@ def write_outputs(exp: Experiment, runs: list[dict[str, Any]], summary: dict[str
         for method in exp.methods:
             stem = run_slug(env, method, exp.seed)
             rec, mask = load_trajectory(out / "runs" / f"{stem}.npz")
+            if mask.shape != grid.occupied.shape:  # the config hash covers a map's content
+                raise ExperimentError(
+                    f"{out / 'runs' / stem}.npz was made on a {mask.shape[0]} x "
+                    f"{mask.shape[1]} map, but {env} is {grid.occupied.shape[0]} x "
+                    f"{grid.occupied.shape[1]} now: use another --out directory, or delete "
+                    f"{out} to start over")
             maps.append((out / f"fig7_{env_slug(env)}_{method}.png", grid, mask, rec))
     final_maps(maps)
     for env in exp.envs:

@@ -34,6 +34,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from swarmrt.runtime.episode.outputs import write_atomic
+from swarmrt.runtime.lab.experiment import _median_reached, _steps
 from swarmrt.runtime.lab.figures import method_colour, save_figure
 from swarmrt.runtime.lab.stats import holm, mann_whitney_u, quartiles, wilcoxon_signed_rank
 from swarmrt.runtime.lab.study import CLEAN, StudyError
@@ -54,18 +55,36 @@ class Results:
     unreadable: list[str]
     sessions: list[dict[str, Any]] = field(default_factory=list)
     """The ``swarmrt study`` sessions that ran these runs (OUT/sessions.jsonl)."""
+    left_out: int = 0
+    """Readable run files in OUT that are not of this study (another seed range, or a cell it
+    no longer has), left out of every number."""
 
     def conditions(self, kind: str | None = None) -> list[dict[str, Any]]:
         return [c for c in self.study["conditions"] if kind is None or c["kind"] == kind]
 
+    def seeds(self) -> range | None:
+        """The study's seeds, ``seed .. seed + episodes - 1`` (None if it does not say)."""
+        s = self.study
+        return range(s["seed"], s["seed"] + s["episodes"]) if "seed" in s and \
+            "episodes" in s else None
+
     def select(self, condition: str, env: str, method: str) -> list[dict[str, Any]]:
-        """The runs of one cell, in seed order."""
+        """The runs of one cell with a seed of the study's range, in seed order."""
+        seeds = self.seeds()
         return sorted((r for r in self.runs if r["condition"] == condition and
-                       r["env"] == env and r["method"] == method), key=lambda r: r["seed"])
+                       r["env"] == env and r["method"] == method and
+                       (seeds is None or r["seed"] in seeds)), key=lambda r: r["seed"])
 
     def finals(self, condition: str, env: str, method: str) -> np.ndarray:
         return np.array([r["result"]["final_exploration_rate"]
                          for r in self.select(condition, env, method)])
+
+
+def study_cells(study: dict[str, Any]) -> set[tuple[str, str, str]]:
+    """Every (condition, env, method) of a study as study.json describes it."""
+    cells = {(c["slug"], env, m) for c in study["conditions"] for env in study["envs"]
+             for m in study["methods"]}
+    return cells | {(CLEAN, env, m) for env in study["envs"] for m in study["references"]}
 
 
 def load_results(results: Path) -> Results:
@@ -88,7 +107,14 @@ def load_results(results: Path) -> Results:
             runs.append(doc)
         except (ValueError, TypeError, AttributeError, OSError):
             unreadable.append(str(path.relative_to(results)))
-    if not runs:
+    try:
+        seeds = range(study["seed"], study["seed"] + study["episodes"])
+        cells = study_cells(study)
+    except (KeyError, TypeError) as err:
+        raise StudyError(f"{manifest} is not a study manifest: {err}") from None
+    ours = [r for r in runs if r["seed"] in seeds and
+            (r["condition"], r["env"], r["method"]) in cells]
+    if not ours:
         raise StudyError(f"{results} has no finished run yet: run `swarmrt study` first")
     sessions = []
     log = results / "sessions.jsonl"
@@ -98,7 +124,7 @@ def load_results(results: Path) -> Results:
                 sessions.append(json.loads(line))
             except ValueError:
                 continue  # a session cut off while writing its line: not counted
-    return Results(study, runs, unreadable, sessions)
+    return Results(study, ours, unreadable, sessions, len(runs) - len(ours))
 
 
 def partial_text(res: Results) -> list[str]:
@@ -633,18 +659,16 @@ def scenario_table(res: Results) -> list[str]:
 def reference_table(res: Results) -> list[str]:
     """The unimpaired runs of every method and reference."""
     lines = _header(["env", "method", "n", "R(T) median [IQR]", "mean",
-                     "steps to 50 % (median)"])
-    steps = res.study["steps"]
+                     "steps to 50 % (median, reached/n)"])
     for env in res.study["envs"]:
         for m in [*res.study["methods"], *res.study["references"]]:
             runs = res.select(CLEAN, env, m)
             s = summary(r["result"]["final_exploration_rate"] for r in runs)
             if s is None:
                 continue
-            med50 = np.median([t50(r, steps) for r in runs])
+            reached = _median_reached([r["result"]["steps_to_50"] for r in runs])
             lines.append(_row([env, m, s["n"], _cell_stats(res, CLEAN, env, m),
-                               _pct(s["mean"]),
-                               "not reached" if med50 > steps else f"{med50:.0f}"]))
+                               _pct(s["mean"]), _steps(reached)]))
     return lines
 
 
@@ -733,13 +757,19 @@ def write_report(results: Path, out: Path = DEFAULT_REPORT) -> Path:
         *[f"- {f}" for f in findings(res, pairs)],
         "",
     ]
+    if res.left_out:
+        lines += [f"{res.left_out} other run files in `{results}` (seeds outside "
+                  f"{s['seed']}..{s['seed'] + s['episodes'] - 1}, or cells this study does "
+                  "not have) are not counted.", ""]
     if res.unreadable:
         lines += [f"{len(res.unreadable)} run files could not be read and are not counted: "
                   + ", ".join(f"`{u}`" for u in res.unreadable[:20]), ""]
     lines += ["## Figures", ""]
     for name, title in drawn:
         lines += [f"### {title}", "", f"![{title}]({rel}/{name})", ""]
-    lines += ["## Unimpaired runs and references", "", *reference_table(res), ""]
+    lines += ["## Unimpaired runs and references", "",
+              "Steps to 50 %: the median over the episodes that reached 50 %, and how many of "
+              "the n did (– when none did).", "", *reference_table(res), ""]
     for env in s["envs"]:
         lines += [f"## The grid, Environment {env}", "",
                   "R(T) in %; B - A (C - B): difference of the medians in points; p: "

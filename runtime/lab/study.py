@@ -68,9 +68,11 @@ from swarmrt.runtime.lab.experiment import (
     _execute,
     _finished,
     batch_size,
+    code_fingerprint,
     config_hash,
     env_slug,
     hashed_config,
+    other_code,
     run_slug,
     split_runs,
     step_batch,
@@ -497,34 +499,6 @@ def run_study_task(task: StudyTask, progress: Callable[[int, int], None] | None 
     return stems
 
 
-DYNAMICS = ("swarmrt.sim", "swarmrt.agents", "swarmrt.runtime.episode",
-            "swarmrt.runtime.bus.impairment", "swarmrt.runtime.config")
-"""The code a run's trajectory depends on (the world, the agents, the runners, the radio)."""
-
-
-def code_fingerprint() -> str:
-    """A hash of the source of :data:`DYNAMICS`: runs made by other code do not compare with
-    these (a changed kernel changes every trajectory while every config stays the same). A
-    retrained Method C policy is caught per cell instead: a C cell's config hash includes the
-    policy file's content (:func:`~swarmrt.runtime.lab.experiment.hashed_config`), so the A
-    and B cells of a study stay valid when only the policy changes."""
-    import hashlib
-    import importlib.util
-
-    digest = hashlib.sha256()
-    for name in DYNAMICS:
-        spec = importlib.util.find_spec(name)
-        if spec is None or spec.origin is None:
-            raise StudyError(f"cannot find the source of {name}")
-        origin = Path(spec.origin)
-        files = sorted(origin.parent.rglob("*.py")) if origin.name == "__init__.py" \
-            else [origin]
-        for f in files:
-            digest.update(f.relative_to(origin.parent).as_posix().encode())
-            digest.update(f.read_bytes())
-    return digest.hexdigest()[:16]
-
-
 def _manifest(study: Study, hashes: dict[str, tuple[str, dict[str, Any]]]) -> None:
     """Compare with OUT/study.json (the same code, the same config of every cell already
     there), then record the study and the union of the cells."""
@@ -539,14 +513,13 @@ def _manifest(study: Study, hashes: dict[str, tuple[str, dict[str, Any]]]) -> No
             raise StudyError(f"{path} is not a study manifest; use another --out directory, "
                              f"or delete {study.out}") from None
         if old and doc.get("code") != code:
-            raise StudyError(f"{study.out} holds runs made by other code (dynamics "
-                             f"{doc.get('code', 'unrecorded')}, this swarmrt's {code}): they "
-                             f"would not compare. Use another --out directory, or delete "
-                             f"{study.out} to start over")
+            raise StudyError(other_code(study.out, doc.get("code"), code))
     for label, (h, config) in hashes.items():
         if label in old and old[label]["hash"] != h:
             what = ("another Method C policy (its file's content differs)"
                     if old[label]["config"].get("policy_sha256") != config.get("policy_sha256")
+                    else "another map (the map file's content differs)"
+                    if old[label]["config"].get("map_sha256") != config.get("map_sha256")
                     else "a different config")
             raise StudyError(f"{study.out} already holds runs of {label} made with {what}. "
                              f"Use another --out directory, or delete {study.out} to start "
