@@ -196,6 +196,18 @@ METHOD_PRESETS: dict[str, dict[str, dict[str, Any]]] = {
 }
 
 
+def check_roster(robots: int, pool: int) -> None:
+    """Refuse a roster no run config can have: ``robots`` as [run] robots allows, a pool of
+    ``pool`` agents as [system] swarm_agents (+ 1, the standby) allows."""
+    lo, hi = _BOUNDS[("run", "robots")]
+    if not lo <= robots <= hi:
+        raise ConfigError(f"{robots} robots: a run has {lo} to {hi} ([run] robots)")
+    lo, hi = _BOUNDS[("system", "swarm_agents")]
+    if not lo + 1 <= pool <= hi + 1:
+        raise ConfigError(f"a pool of {pool}: a run's pool has {lo + 1} to {hi + 1} swarm agents "
+                          "([system] swarm_agents + 1)")
+
+
 def _check_value(section: str, key: str, value: Any, default: Any) -> Any:
     where = f"[{section}] {key}"
     if isinstance(default, bool):

@@ -75,3 +75,14 @@ def test_the_roster_can_come_from_a_run_config(tmp_path, robots, capsys):
     services = yaml.safe_load(capsys.readouterr().out)["services"]
     assert sum(s.startswith("robot-") for s in services) == robots
     assert sum(s.startswith("swarm-agent-") for s in services) == 5
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["compose", "--robots", "5000", "--pool", "1"], "5000 robots: a run has 1 to 500"),
+    (["keys", "--robots", "3", "--pool", "400"], "a pool of 400: a run's pool has 1 to 257"),
+])
+def test_a_roster_no_run_config_can_have_is_refused(tmp_path, capsys, argv, says):
+    """`swarmrt compose --robots 5000` wrote 5000 services that no run config could match."""
+    assert main([*argv, "--out", str(tmp_path / "out")]) == 2
+    assert says in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()

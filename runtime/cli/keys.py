@@ -21,6 +21,9 @@ def roster_of(args: argparse.Namespace) -> tuple[int, int]:
         pool = cfg.system.swarm_agents + 1 if pool is None else pool
     if robots is None or pool is None:
         raise ValueError("name the run's roles: --robots N --pool K, or --config FILE")
+    from swarmrt.runtime.config import check_roster
+
+    check_roster(robots, pool)
     return robots, pool
 
 
