@@ -565,3 +565,16 @@ def test_render_rejects_what_it_cannot_render(
     assert screenshot.main([str(garbage), str(tmp_path / "x.png")]) == 2
     assert "not a readable Rerun recording" in capsys.readouterr().err
     assert not (tmp_path / "x.png").exists()
+
+
+def test_a_web_viewer_whose_port_is_taken_says_so() -> None:
+    """It said "no display? use mode 'web'", to a run already in mode web."""
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        web = viewer.Viewer("web", None, "127.0.0.1", taken.getsockname()[1])
+        try:
+            problem = web.wait_ready(threading.Event())
+        finally:
+            web.stop()
+    assert problem is not None and "is the web viewer's port taken?" in problem, problem

@@ -108,9 +108,11 @@ class Viewer:
         deadline = time.monotonic() + timeout
         while not abort.is_set():
             if self.exited():
+                why = ("is the web viewer's port taken?" if self.mode == "web"
+                       else "no display? use mode 'web' or 'save'")
                 return (
                     f"the rerun viewer exited with code {self.process.returncode} before "
-                    "accepting data (no display? use mode 'web' or 'save')"
+                    f"accepting data ({why})"
                 )
             if reachable(host, port):
                 if self.process is None:
