@@ -485,7 +485,7 @@ def _load_ros(path: Path) -> GridMap:
         text = path.read_text(encoding="utf-8")
     except UnicodeDecodeError:
         raise MapError(f"{path}: not a text YAML file") from None
-    keys = _parse_ros_yaml(text, path)
+    keys = parse_ros_yaml(text, path)
     get = _Keys(keys, path)
     image = get.text("image")
     resolution = get.number("resolution")
@@ -603,7 +603,7 @@ def _unique_key_loader() -> type:
     return UniqueKeyLoader
 
 
-def _parse_ros_yaml(text: str, path: Path) -> dict[str, object]:
+def parse_ros_yaml(text: str, path: Path) -> dict[str, object]:
     """The keys of a ROS map YAML (PyYAML's safe loader; a key may appear once)."""
     import yaml
 

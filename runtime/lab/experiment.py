@@ -66,7 +66,7 @@ from swarmrt.runtime.episode.record import EpisodeRecord
 from swarmrt.runtime.lab.checks import check_int, check_names, env_label
 from swarmrt.runtime.lab.stats import mann_whitney_u, quartiles
 from swarmrt.runtime.progress import Progress
-from swarmrt.sim.maps import BUILTIN_NAMES, MapError, _parse_ros_yaml, resolve_env
+from swarmrt.sim.maps import BUILTIN_NAMES, MapError, parse_ros_yaml, resolve_env
 
 DEFAULT_SEED = 1000
 DEFAULT_BATCH = 20
@@ -257,7 +257,7 @@ def map_digest(env: str) -> str:
     try:
         digest.update(path.read_bytes())
         if path.suffix.lower() in (".yaml", ".yml"):
-            image = _parse_ros_yaml(path.read_text(encoding="utf-8"), path).get("image")
+            image = parse_ros_yaml(path.read_text(encoding="utf-8"), path).get("image")
             if not isinstance(image, str) or not image:
                 raise ExperimentError(f"map {path}: missing key 'image'")
             digest.update(b"\0image\0" + image.encode())
