@@ -44,60 +44,52 @@ STALL_CEILING = 0.8
 """Above this exploration rate an episode is not stalled, only finishing (80%)."""
 
 
-STALL_RATE_SLACK = 1e-12
-"""How far below ``min_gain`` a gain computed from float rates (cells / N) must be to count:
-rounding puts a gain of exactly ``min_gain`` up to ~1e-16 either side of it, while a gain of
-one cell less is ``1 / (200 N)`` below it (N < 10^9 cells: > 5e-12). So rates decide as the
-cell counts do."""
+MAX_EXPLORABLE = 2**40
+"""Bound on N: cell counts times the thresholds' denominators (<= 10^6) stay in int64."""
 
 
-def _ratio(value: float) -> Fraction:
-    """A threshold as the decimal it is written as (0.005 -> 1/200, not its binary float)."""
-    return Fraction(repr(float(value)))
+def _ratio(value: float, name: str) -> Fraction:
+    """A threshold in [0, 1] as the decimal it is written as (0.005 -> 1/200, not its binary
+    float); at most six decimals, so that its denominator keeps the integer rule in int64."""
+    ratio = Fraction(repr(float(value)))
+    if not 0 <= ratio <= 1 or ratio.denominator > 10**6:
+        raise ValueError(f"{name} must be in [0, 1] with at most 6 decimals, got {value!r}")
+    return ratio
 
 
-def stall_step(rates, window: int = STALL_WINDOW, min_gain: float = STALL_GAIN,
-               ceiling: float = STALL_CEILING, explorable: int | None = None) -> int | None:
+def stall_step(explored_cells, explorable: int, window: int = STALL_WINDOW,
+               min_gain: float = STALL_GAIN, ceiling: float = STALL_CEILING) -> int | None:
     """The first step t at which the episode is stalled, or None if it never is.
 
     Not a paper metric: the paper reports none of its runs stalling, ours did (a swarm parked
     in a corner, coverage frozen), and a mean hides how often. An episode is *stalled* at t
     when R_exp grew by less than ``min_gain`` over the ``window`` steps up to t while it is
-    still below ``ceiling``, in explored cells (N = ``explorable``): ``explored[t] -
-    explored[t - window] < min_gain * N`` and ``explored[t] < ceiling * N``. A gain of exactly
-    ``min_gain`` (64 of 12800 cells for 0.5 points) is growth, not a stall. A run shorter
-    than ``window`` steps is never stalled.
+    still below ``ceiling``. The rule is decided in explored cells (N = ``explorable``), in
+    integers, with ``min_gain`` and ``ceiling`` as the decimals they are written as:
+    ``200 * (explored[t] - explored[t - window]) < N`` and ``5 * explored[t] < 4 * N`` for
+    the defaults. So a gain of exactly 0.5 points (64 of 12800 cells) is growth, not a
+    stall, which float rates cells / N cannot promise. A run shorter than ``window`` steps is
+    never stalled.
 
-    ``rates[t]`` is the rate after step t (``rates[0]`` is the deployment, step 0). With
-    ``explorable``, ``rates`` are the explored cell counts instead and the rule is decided in
-    integers (``min_gain`` and ``ceiling`` as the decimals they are written as: 200 * gain < N
-    and 5 * explored < 4 * N for the defaults). Without it, float rates cells / N decide the
-    same for N below 10^9 cells (:data:`STALL_RATE_SLACK`; the ceiling test of a correctly
-    rounded cells / N is exact).
+    ``explored_cells[t]`` is the count after step t (``[0]`` is the deployment, step 0).
     """
     if window < 1:
         raise ValueError(f"window must be >= 1, got {window}")
-    if explorable is not None:
-        if isinstance(explorable, bool) or int(explorable) != explorable or explorable <= 0:
-            raise ValueError(f"explorable must be a positive integer, got {explorable!r}")
-        cells = np.asarray(rates)
-        if cells.size and not np.issubdtype(cells.dtype, np.integer) and \
-                not np.array_equal(cells, np.round(cells)):
-            raise ValueError("with explorable, rates must be explored cell counts")
-        n, gain, top = int(explorable), _ratio(min_gain), _ratio(ceiling)
-        big = max(gain.numerator, gain.denominator, top.numerator, top.denominator) * \
-            max(n, int(np.abs(cells).max(initial=0))) * 2
-        c = np.array([int(x) for x in cells.ravel()],  # exact: Python ints if int64 could not
-                     dtype=np.int64 if big < 2**62 else object)
-        if len(c) <= window:
-            return None
-        grown = (c[window:] - c[:-window]) * gain.denominator < gain.numerator * n
-        below = c[window:] * top.denominator < top.numerator * n
-        hits = np.flatnonzero(grown & below)
-        return int(hits[0]) + window if hits.size else None
-    r = np.asarray(rates, dtype=np.float64)
-    if len(r) <= window:
+    if isinstance(explorable, bool) or int(explorable) != explorable or \
+            not 0 < explorable < MAX_EXPLORABLE:
+        raise ValueError(f"explorable must be an integer in 1..{MAX_EXPLORABLE - 1}, "
+                         f"got {explorable!r}")
+    cells = np.asarray(explored_cells)
+    if not np.issubdtype(cells.dtype, np.integer) and \
+            not np.array_equal(cells, np.round(cells)):
+        raise ValueError("explored_cells must be cell counts (integers)")
+    cells = cells.astype(np.int64)
+    if cells.size and (cells.min() < 0 or cells.max() > explorable):
+        raise ValueError(f"explored_cells must lie in 0..{explorable}")
+    if len(cells) <= window:
         return None
-    grown = r[window:] - r[:-window]
-    hits = np.flatnonzero((grown < min_gain - STALL_RATE_SLACK) & (r[window:] < ceiling))
+    n, gain, top = int(explorable), _ratio(min_gain, "min_gain"), _ratio(ceiling, "ceiling")
+    grown = (cells[window:] - cells[:-window]) * gain.denominator < gain.numerator * n
+    below = cells[window:] * top.denominator < top.numerator * n
+    hits = np.flatnonzero(grown & below)
     return int(hits[0]) + window if hits.size else None

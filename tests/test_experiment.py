@@ -94,7 +94,7 @@ def test_smoke_writes_every_output(smoke: Path) -> None:
     for name in ["fig6_final_rates.png", "fig6_progress.png",
                  *(f"fig7_{e}_{m}.png" for e in exp.envs for m in exp.methods)]:
         assert (smoke / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
-    assert not list(smoke.rglob(".*.tmp"))
+    assert not list(smoke.rglob(".*.tmp*"))
 
 
 def test_resume_runs_nothing_when_done_and_only_what_is_missing(smoke: Path,

@@ -22,6 +22,7 @@ FOLDERS = {"sim": "swarmrt.sim", "agents": "swarmrt.agents", "runtime": "swarmrt
 LAYERS = [
     "swarmrt.sim",
     "swarmrt.agents",
+    "swarmrt.runtime.files",
     "swarmrt.runtime.bus",
     "swarmrt.runtime.config",
     "swarmrt.runtime.progress",

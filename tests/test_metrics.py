@@ -78,10 +78,14 @@ def test_metrics_compose_on_a_run():
 # -- the stall detector ------------------------------------------------------------------------
 
 
-def plateau(at: int, level: float, steps: int = 2000) -> np.ndarray:
-    """R(t) growing linearly from 0 to ``level`` at step ``at``, flat after."""
+N = 12800
+"""Environment A's explorable cells: 0.5 points = 64 cells, 80 % = 10240."""
+
+
+def plateau(at: int, level: int, steps: int = 2000) -> np.ndarray:
+    """Explored cells growing linearly from 0 to ``level`` at step ``at``, flat after."""
     t = np.arange(steps + 1)
-    return np.where(t < at, level * t / at, level)
+    return np.where(t < at, level * t // at, level)
 
 
 def test_defaults_are_the_issue_rule():
@@ -89,37 +93,32 @@ def test_defaults_are_the_issue_rule():
 
 
 def test_a_frozen_episode_stalls_once_the_window_holds_less_than_half_a_point():
-    rates = plateau(at=1000, level=0.3)  # 0.03 points per step up to step 1000
-    # at 1000 + k the window holds the last 500 - k steps of growth: 0.0003 (500 - k) < 0.005
-    # from k = 484 on
-    assert stall_step(rates) == 1000 + 484
+    cells = plateau(at=1000, level=3000)  # 3 cells a step up to step 1000
+    # at 1000 + k the window holds the last 500 - k steps of growth: 3 (500 - k) < 64 from
+    # k = 479 on
+    assert stall_step(cells, N) == 1000 + 479
 
 
 def test_growth_just_above_the_minimum_is_not_a_stall_and_just_below_is():
     t = np.arange(3001)
-    assert stall_step(t * (STALL_GAIN * 1.01 / STALL_WINDOW)) is None
-    assert stall_step(t * (STALL_GAIN * 0.99 / STALL_WINDOW)) == STALL_WINDOW
+    assert stall_step(t * 65 // STALL_WINDOW, N) is None
+    assert stall_step(t * 63 // STALL_WINDOW, N) == STALL_WINDOW
 
 
-def test_a_plateau_above_80_percent_is_finishing_not_stalled():
-    assert stall_step(plateau(at=800, level=STALL_CEILING)) is None
-    assert stall_step(plateau(at=800, level=STALL_CEILING - 0.001)) is not None
+def test_a_plateau_at_80_percent_is_finishing_not_stalled():
+    assert stall_step(plateau(at=800, level=10240), N) is None
+    assert stall_step(plateau(at=800, level=10239), N) is not None
 
 
 def test_a_pause_shorter_than_the_window_is_no_stall():
-    rates = np.concatenate([np.linspace(0, 0.3, 600), np.full(450, 0.3),
-                            np.linspace(0.3, 0.7, 900)])
-    assert stall_step(rates) is None
+    cells = np.concatenate([np.linspace(0, 3000, 600), np.full(450, 3000),
+                            np.linspace(3000, 9000, 900)]).astype(int)
+    assert stall_step(cells, N) is None
 
 
 def test_runs_shorter_than_the_window_never_stall():
-    assert stall_step(np.zeros(STALL_WINDOW)) is None
-    assert stall_step(np.zeros(STALL_WINDOW + 1)) == STALL_WINDOW
-
-
-def test_stall_step_window_must_be_positive():
-    with pytest.raises(ValueError, match="window must be >= 1"):
-        stall_step([0.0, 0.1], window=0)
+    assert stall_step(np.zeros(STALL_WINDOW, int), N) is None
+    assert stall_step(np.zeros(STALL_WINDOW + 1, int), N) == STALL_WINDOW
 
 
 def _window(start: int, gain: int, steps: int = STALL_WINDOW) -> np.ndarray:
@@ -128,38 +127,56 @@ def _window(start: int, gain: int, steps: int = STALL_WINDOW) -> np.ndarray:
 
 
 def test_a_gain_of_exactly_half_a_point_is_growth_not_a_stall():
-    # Environment A: 12800 cells, 0.5 points = 64 cells. Float rates subtracted gave a gain
-    # a hair under 0.005 for many start levels, flagging growth of exactly 0.5 points.
-    n = 12800
+    # Float rates cells / N subtracted gave a gain a hair under 0.005 for many start levels,
+    # flagging growth of exactly 0.5 points; the rule is decided in cells.
     for start in range(0, 10_000, 7):
-        cells = _window(start, 64)
-        assert stall_step(cells, explorable=n) is None, start
-        assert stall_step(exploration_rate(cells, n)) is None, start
-        assert stall_step(_window(start, 63), explorable=n) == STALL_WINDOW, start
-        assert stall_step(exploration_rate(_window(start, 63), n)) == STALL_WINDOW, start
+        assert stall_step(_window(start, 64), N) is None, start
+        assert stall_step(_window(start, 63), N) == STALL_WINDOW, start
 
 
-@pytest.mark.parametrize("n", [200, 1000, 1400, 11106, 12800, 16526, 10**6, 10**9 - 1])
-def test_float_rates_decide_as_the_cell_counts_do(n):
-    rng = np.random.default_rng(n)
+@pytest.mark.parametrize("n", [200, 1000, 1400, 11106, 16526, 10**6, 10**9 - 1, 2**40 - 1])
+def test_the_gain_edge_is_exact_at_every_map_size(n):
+    rng = np.random.default_rng(n % 2**32)
     edge = -(-n // 200)  # the least gain that is not a stall: 200 * gain >= n
-    for start in rng.integers(0, int(0.8 * n) - edge, 200):
+    for start in rng.integers(0, int(0.8 * n) - edge, 50):
         for gain in (edge - 1, edge, edge + 1):
-            cells = _window(int(start), gain)
-            exact = stall_step(cells, explorable=n)
-            assert exact == (STALL_WINDOW if 200 * gain < n else None)
-            assert stall_step(exploration_rate(cells, n)) == exact
+            expected = STALL_WINDOW if 200 * gain < n else None
+            assert stall_step(_window(int(start), gain), n) == expected
+
+
+def test_thresholds_are_read_as_their_decimals():
+    # 0.3 is 0.29999999999999998890 in binary: 3 of 10 cells is at the ceiling, not below it
+    assert stall_step(np.full(STALL_WINDOW + 1, 3), 10, ceiling=0.3) is None
+    assert stall_step(np.full(STALL_WINDOW + 1, 2), 10, ceiling=0.3) == STALL_WINDOW
+    assert stall_step(np.full(11, 0), 10, window=10, min_gain=0.0) is None
 
 
 def test_the_80_percent_ceiling_is_exact_in_cells():
-    n = 12800  # 80 % = 10240 cells: at 10240 finishing, at 10239 still stalled
-    assert stall_step(np.full(STALL_WINDOW + 1, 10240), explorable=n) is None
-    assert stall_step(np.full(STALL_WINDOW + 1, 10239), explorable=n) == STALL_WINDOW
-    assert stall_step(exploration_rate(np.full(STALL_WINDOW + 1, 10240), n)) is None
+    assert stall_step(np.full(STALL_WINDOW + 1, 10240), N) is None
+    assert stall_step(np.full(STALL_WINDOW + 1, 10239), N) == STALL_WINDOW
+    assert stall_step(np.full(STALL_WINDOW + 1, 10240.0), N) is None  # floats holding counts
 
 
-def test_cell_counts_must_be_counts():
-    with pytest.raises(ValueError, match="explorable must be a positive integer"):
-        stall_step([0, 1], explorable=0)
-    with pytest.raises(ValueError, match="explored cell counts"):
-        stall_step([0.5, 0.6], explorable=10)
+@pytest.mark.parametrize("kwargs, message", [
+    ({"explorable": 0}, "explorable must be an integer"),
+    ({"explorable": True}, "explorable must be an integer"),
+    ({"explorable": 2.5}, "explorable must be an integer"),
+    ({"explorable": 2**40}, "explorable must be an integer"),
+    ({"explorable": 10, "window": 0}, "window must be >= 1"),
+    ({"explorable": 10, "min_gain": 1.5}, "min_gain must be in"),
+    ({"explorable": 10, "min_gain": 1e-9}, "min_gain must be in"),
+    ({"explorable": 10, "ceiling": -0.1}, "ceiling must be in"),
+])
+def test_bad_arguments_are_refused(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        stall_step(np.zeros(STALL_WINDOW + 1, int), **kwargs)
+
+
+@pytest.mark.parametrize("cells, message", [
+    ([0.5, 0.6], "must be cell counts"),
+    ([0, -1], "must lie in 0..10"),
+    ([0, 11], "must lie in 0..10"),
+])
+def test_cell_counts_must_be_counts_of_the_map(cells, message):
+    with pytest.raises(ValueError, match=message):
+        stall_step(cells, 10)

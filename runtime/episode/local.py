@@ -86,7 +86,8 @@ def run_local(cfg: RunConfig, out_dir: Path, rerun: str | None = None,
     :class:`~swarmrt.runtime.interrupt.Interrupted` is raised (the command exits 128 +
     the signal). A second signal before the first step is done stops at once; one while the
     outputs are written waits for them."""
-    from swarmrt.runtime.episode.outputs import clear_outputs, write_atomic
+    from swarmrt.runtime.episode.outputs import clear_outputs
+    from swarmrt.runtime.files import write_atomic
     from swarmrt.runtime.interrupt import Interrupted, stop_signals
     from swarmrt.runtime.telemetry.sink import check_sink, open_sink
 

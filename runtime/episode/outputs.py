@@ -1,7 +1,7 @@
 """Writing a run's outputs: result.json, coverage.csv, events.csv, final_map.png, config.json.
 
-Every file is written to a temporary name and renamed, so a reader (or a resumed
-experiment) never sees half a file.
+Every file is written whole or not at all (:mod:`swarmrt.runtime.files`), so a reader (or a
+resumed experiment) never sees half a file.
 """
 
 from __future__ import annotations
@@ -9,7 +9,6 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
 from pathlib import Path
 from typing import Any
 
@@ -18,18 +17,8 @@ import numpy as np
 from swarmrt.agents.policy import policy_identity
 from swarmrt.runtime.episode.plots import final_map
 from swarmrt.runtime.episode.record import EpisodeRecord
+from swarmrt.runtime.files import atomic_path, write_atomic
 from swarmrt.sim.maps import GridMap
-
-
-def write_atomic(path: Path, data: str | bytes) -> None:
-    """Write ``data`` to ``path`` via a temporary file in the same folder and a rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    mode = "wb" if isinstance(data, bytes) else "w"
-    with open(tmp, mode) as f:
-        f.write(data)
-    os.replace(tmp, path)
-
 
 OUTPUT_FILES = ("result.json", "coverage.csv", "events.csv", "final_map.png", "config.json",
                 "run.rrd", "telemetry.json")
@@ -82,8 +71,7 @@ def write_run(out_dir: Path, grid: GridMap, explored: np.ndarray, rec: EpisodeRe
     write_atomic(out_dir / "events.csv", events_csv(rec.events))
     write_atomic(out_dir / "config.json", json.dumps(config, indent=2) + "\n")
     if figure:
-        tmp_png = out_dir / f".final_map.{os.getpid()}.png"
-        final_map(grid, explored, rec, tmp_png)
-        os.replace(tmp_png, out_dir / "final_map.png")
+        with atomic_path(out_dir / "final_map.png") as tmp:
+            final_map(grid, explored, rec, tmp)
     write_atomic(out_dir / "result.json", json.dumps(result, indent=2) + "\n")
     return result

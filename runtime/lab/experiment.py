@@ -61,8 +61,8 @@ from typing import Any
 import numpy as np
 
 from swarmrt.runtime.config import METHODS, ConfigError, RunConfig, from_dict, read_toml
-from swarmrt.runtime.episode.outputs import write_atomic
 from swarmrt.runtime.episode.record import EpisodeRecord
+from swarmrt.runtime.files import write_atomic
 from swarmrt.runtime.lab.checks import check_int, check_names, env_label
 from swarmrt.runtime.lab.stats import mann_whitney_u, quartiles
 from swarmrt.runtime.progress import Progress

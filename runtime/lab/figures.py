@@ -7,7 +7,6 @@ and renamed, like every output).
 
 from __future__ import annotations
 
-import os
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -20,6 +19,7 @@ import numpy as np
 
 from swarmrt.runtime.episode.plots import final_map
 from swarmrt.runtime.episode.record import EpisodeRecord
+from swarmrt.runtime.files import atomic_path
 from swarmrt.sim.maps import GridMap
 
 METHOD_COLOURS = {"A": "#4c72b0", "B": "#dd8452", "C": "#55a868", "random": "#8c8c8c",
@@ -34,11 +34,11 @@ def method_colour(method: str) -> str:
 
 def save_figure(fig, path: Path) -> None:
     """Write ``fig`` to ``path`` (a temporary name, then renamed) and close it."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.png")
-    fig.savefig(tmp)
-    plt.close(fig)
-    os.replace(tmp, path)
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp)
+    finally:
+        plt.close(fig)
 
 
 def _panels(n: int, height: float):
@@ -109,11 +109,10 @@ def progress_bands(curves: dict[str, dict[str, np.ndarray]], path: Path) -> None
 def final_maps(maps: Iterable[tuple[Path, GridMap, np.ndarray, EpisodeRecord]]) -> None:
     """Fig. 7: the final map of each (path, grid, explored mask, record with trajectories)."""
     for path, grid, mask, rec in maps:
-        tmp = path.with_name(f".{path.stem}.{os.getpid()}.png")
-        final_map(grid, mask, rec, tmp,
-                  title=f"Method {rec.method}, Environment {rec.env}, seed {rec.seed}: "
-                        f"R = {rec.rates()[-1]:.1%} after {rec.steps} steps")
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:
+            final_map(grid, mask, rec, tmp,
+                      title=f"Method {rec.method}, Environment {rec.env}, seed {rec.seed}: "
+                            f"R = {rec.rates()[-1]:.1%} after {rec.steps} steps")
 
 
 EVENT_STYLE = {"branch": ("^", "#c44e52"), "merge": ("o", "#4c72b0")}

@@ -19,7 +19,7 @@ import shutil
 from pathlib import Path
 from typing import Any
 
-from swarmrt.runtime.episode.outputs import write_atomic
+from swarmrt.runtime.files import write_atomic
 from swarmrt.runtime.lab.experiment import LATE_STEP, Experiment, ExperimentError, env_slug
 
 END = "<!-- END generated -->"

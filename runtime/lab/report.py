@@ -33,7 +33,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from swarmrt.runtime.episode.outputs import write_atomic
+from swarmrt.runtime.files import write_atomic
 from swarmrt.runtime.lab.experiment import _median_reached, _steps
 from swarmrt.runtime.lab.figures import method_colour, save_figure
 from swarmrt.runtime.lab.stats import holm, mann_whitney_u, quartiles, wilcoxon_signed_rank

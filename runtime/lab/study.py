@@ -60,8 +60,8 @@ from swarmrt.runtime.config import (
     from_dict,
     read_toml,
 )
-from swarmrt.runtime.episode.outputs import write_atomic
 from swarmrt.runtime.episode.record import EpisodeRecord
+from swarmrt.runtime.files import write_atomic
 from swarmrt.runtime.lab.checks import check_int, check_names, env_label
 from swarmrt.runtime.lab.experiment import (
     RunProgress,

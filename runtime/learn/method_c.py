@@ -63,6 +63,7 @@ from swarmrt.agents.policy import (
 from swarmrt.agents.system import DIRECTIVES
 from swarmrt.runtime.config import ConfigError, RunConfig, from_dict, read_toml
 from swarmrt.runtime.episode.fast import FastRunner
+from swarmrt.runtime.files import atomic_path
 from swarmrt.runtime.learn.a2c import A2CArgs, Agent, a2c_loss, optimise, seed_everything
 from swarmrt.runtime.learn.export import export_policy
 from swarmrt.runtime.learn.spec import ActionSection, RewardSection, reward
@@ -384,9 +385,8 @@ class Trainer:
                  "episode": self.episode, "env_steps": self.env_steps,
                  "updates": self.updates, "seconds": self.seconds, "curve": self.curve,
                  "validations": self.validations, "config": _plain(self.cfg)}
-        tmp = self.checkpoint_path.with_suffix(".tmp")
-        torch.save(state, tmp)
-        tmp.replace(self.checkpoint_path)
+        with atomic_path(self.checkpoint_path) as tmp:
+            torch.save(state, tmp)
         self.export(self.out / "policy.npz")
         write_curve(self.out, self.curve)
 

@@ -159,8 +159,8 @@ class Launcher:
         from swarmrt.runtime.bus.transport import wait_listening
         from swarmrt.runtime.episode.outputs import (  # (matplotlib: not in the role processes)
             clear_outputs,
-            write_atomic,
         )
+        from swarmrt.runtime.files import write_atomic
 
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.logs.mkdir(exist_ok=True)

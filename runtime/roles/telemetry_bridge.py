@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +17,7 @@ import numpy as np
 
 from swarmrt.runtime.bus import codec, fields
 from swarmrt.runtime.episode.record import EpisodeRecord
+from swarmrt.runtime.files import write_atomic
 from swarmrt.sim.world import World
 
 log = logging.getLogger("swarmrt")
@@ -145,10 +145,7 @@ TELEMETRY_STATS = "telemetry.json"
 
 def _write_stats(out_dir: Path, stats: dict[str, Any]) -> None:
     try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        tmp = out_dir / f".{TELEMETRY_STATS}.{os.getpid()}.tmp"
-        tmp.write_text(json.dumps(stats, indent=2) + "\n")
-        os.replace(tmp, out_dir / TELEMETRY_STATS)
+        write_atomic(out_dir / TELEMETRY_STATS, json.dumps(stats, indent=2) + "\n")
     except OSError as err:  # the counts are also in this role's log
         log.error("cannot write %s: %s", out_dir / TELEMETRY_STATS, err)
 
