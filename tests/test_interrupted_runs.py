@@ -171,3 +171,28 @@ def test_clear_outputs_removes_only_files_of_the_known_names(tmp_path):
     (tmp_path / "other.csv").write_text("x")
     assert clear_outputs(tmp_path) == ["result.json"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["other.csv", "run.rrd"]
+
+
+def test_a_signal_before_the_first_step_stops_at_once_and_one_while_stepping_waits():
+    from swarmrt.runtime.episode.local import StopAtStepBoundary
+    from swarmrt.runtime.interrupt import Interrupted
+
+    stop = StopAtStepBoundary()
+    assert stop.defer(signal.SIGINT) is False  # set-up (numba may compile): stop at once
+    stop.step_done()  # nothing held: the run goes on
+    assert stop.defer(signal.SIGTERM) is True
+    assert stop.defer(signal.SIGINT) is False  # a second one: at once
+    with pytest.raises(Interrupted) as caught:
+        stop.step_done()
+    assert caught.value.signum == signal.SIGTERM  # the first signal names the exit code
+
+
+def test_one_signal_while_the_outputs_are_written_waits_for_them_and_a_second_does_not():
+    from swarmrt.runtime.episode.local import StopAtStepBoundary
+
+    stop = StopAtStepBoundary()
+    stop.step_done()
+    stop.writing = True
+    assert stop.defer(signal.SIGHUP) is True
+    assert stop.signal == signal.SIGHUP
+    assert stop.defer(signal.SIGHUP) is False

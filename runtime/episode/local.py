@@ -74,99 +74,126 @@ def progress_observer(progress: Progress, cfg: RunConfig):
     return observe
 
 
+class StopAtStepBoundary:
+    """What a stop signal does to a run in one process: stop at the next step boundary (the
+    record is whole there). Before the first step, or at a second signal, it stops at once;
+    while the outputs are being written, one signal waits for them, a second stops at once.
+    :meth:`defer` is the handler given to :func:`~swarmrt.runtime.interrupt.stop_signals`."""
+
+    def __init__(self) -> None:
+        self.stepping = False
+        self.writing = False
+        self.signal: int | None = None
+        self.held = 0
+
+    def defer(self, signum: int) -> bool:
+        """Whether to hold ``signum`` (True) or let it stop the process at once (False)."""
+        if self.writing:
+            self.held += 1
+        elif not self.stepping or self.signal is not None:
+            return False
+        if self.held > 1:
+            return False
+        self.signal = self.signal or signum
+        return True
+
+    def step_done(self) -> None:
+        """A step boundary: raise a held signal as :class:`Interrupted` here."""
+        from swarmrt.runtime.interrupt import Interrupted
+
+        self.stepping = True
+        if self.signal is not None:
+            raise Interrupted(self.signal)
+
+
 def run_local(cfg: RunConfig, out_dir: Path, rerun: str | None = None,
               url: str | None = None, progress: Progress | None = None) -> dict[str, Any]:
     """Run ``cfg`` in mode fast or inproc in this process, stream telemetry, show the
     progress (if given a ``progress``), write the outputs; returns result.json.
 
     An earlier run's outputs in ``out_dir`` are removed first and config.json is written
-    before the first step. Ctrl-C, SIGTERM or SIGHUP stop the run at the next step boundary:
-    the outputs of the steps done are written (result.json with ``"partial": true``,
-    coverage.csv, events.csv, final_map.png), the telemetry is closed, and
-    :class:`~swarmrt.runtime.interrupt.Interrupted` is raised (the command exits 128 +
-    the signal). A second signal before the first step is done stops at once; one while the
-    outputs are written waits for them."""
-    from swarmrt.runtime.episode.outputs import clear_outputs
-    from swarmrt.runtime.files import write_atomic
+    before the first step. Ctrl-C, SIGTERM or SIGHUP stop the run at the next step boundary
+    (:class:`StopAtStepBoundary`): the outputs of the steps done are written (result.json with
+    ``"partial": true``, coverage.csv, events.csv, final_map.png), the telemetry is closed,
+    and :class:`~swarmrt.runtime.interrupt.Interrupted` is raised (the command exits 128 +
+    the signal)."""
     from swarmrt.runtime.interrupt import Interrupted, stop_signals
-    from swarmrt.runtime.telemetry.sink import check_sink, open_sink
+    from swarmrt.runtime.telemetry.sink import open_sink
 
     grid = resolve_env(cfg.run.env)
-    mode = cfg.run.mode
-    if mode not in ("fast", "inproc"):
-        raise ConfigError(f"run_local runs mode fast or inproc, not {mode!r}")
-    rerun = rerun or cfg.telemetry.rerun
-    check_sink(rerun, url or cfg.telemetry.url, cfg.telemetry.decimation)  # before any output goes
-    out_dir.mkdir(parents=True, exist_ok=True)
-    clear_outputs(out_dir)  # an earlier run's, never to be taken for this one's
-    write_atomic(out_dir / "config.json", json.dumps(cfg.to_dict(), indent=2) + "\n")
-    state: dict[str, Any] = {"stepping": False, "writing": False, "signal": None, "held": 0}
-
-    def defer(signum: int) -> bool:
-        """Take a stop signal for the next step boundary, or (one) while the outputs are
-        being written for after them; before the first step, or a second one: stop at once."""
-        if state["writing"]:
-            state["held"] += 1
-        elif not state["stepping"] or state["signal"] is not None:
-            return False
-        if state["held"] > 1:
-            return False
-        state["signal"] = state["signal"] or signum
-        return True
-
+    rerun, url = rerun or cfg.telemetry.rerun, url or cfg.telemetry.url
+    _prepare(cfg, out_dir, rerun, url)
+    stop = StopAtStepBoundary()
     runner = None
     started = time.perf_counter()
     interrupted: KeyboardInterrupt | None = None
-    with stop_signals(defer):
-        sink = open_sink(rerun, out_dir, url or cfg.telemetry.url,
-                         f"{cfg.run.method}-{cfg.run.env}-{cfg.run.seed}",
+    with stop_signals(stop.defer):
+        sink = open_sink(rerun, out_dir, url, f"{cfg.run.method}-{cfg.run.env}-{cfg.run.seed}",
                          cfg.telemetry.decimation)
         try:
             observers = [TelemetryObserver(sink, grid, cfg.robot.dt)]
             if progress is not None:
                 observers.append(progress_observer(progress, cfg))
-
-            def observer(t: int, world: World, rec: EpisodeRecord, links: dict) -> None:
-                for observe in observers:
-                    observe(t, world, rec, links)
-                state["stepping"] = True
-                if state["signal"] is not None:  # a step boundary: the record is whole
-                    raise Interrupted(state["signal"])
-
-            if mode == "fast":
-                from swarmrt.runtime.episode.baselines import batched_runner
-
-                runner = batched_runner(cfg, grid, [cfg.run.seed], on_step=observer)
-                rec = runner.run(cfg.run.steps)[0]
-            else:
-                from swarmrt.runtime.episode.inproc import InprocRunner
-
-                runner = InprocRunner(cfg, grid, on_step=observer)
-                rec = runner.run(cfg.run.steps)
+            runner = _runner(cfg, grid, observers, stop)
+            rec = _whole_record(runner.run(cfg.run.steps), cfg.run.mode)
         except KeyboardInterrupt as err:
             interrupted = err
         finally:
-            state["writing"] = True  # a signal from here on waits for the outputs
+            stop.writing = True  # a signal from here on waits for the outputs
             telemetry = sink.close()
             if progress is not None:
                 progress.close()
         if interrupted is not None:
-            signum = getattr(interrupted, "signum", None) or state["signal"] or 2
+            signum = getattr(interrupted, "signum", None) or stop.signal or 2
             if runner is None:
                 raise Interrupted(signum, "before the first step: no result (config.json "
                                           f"in {out_dir}/)") from None
-            rec = _partial_record(runner, mode)
-        rec.extra["wall_seconds"] = round(time.perf_counter() - started, 3)
-        rec.extra["telemetry"] = telemetry
-        rec.extra["partial"] = interrupted is not None
+            rec = _partial_record(runner, cfg.run.mode)
+        rec.extra.update(wall_seconds=round(time.perf_counter() - started, 3),
+                         telemetry=telemetry, partial=interrupted is not None)
         result = write_run(out_dir, grid, runner.world.explored_mask(0), rec, cfg.to_dict())
     if interrupted is not None:
         raise Interrupted(signum, f"partial result ({result['steps']} of {cfg.run.steps} "
                                   f"steps) in {out_dir}/") from None
-    if state["signal"] is not None:  # it came as the complete result was being written
-        raise Interrupted(state["signal"], f"after the last step: complete result in "
-                                           f"{out_dir}/")
+    if stop.signal is not None:  # it came as the complete result was being written
+        raise Interrupted(stop.signal, f"after the last step: complete result in {out_dir}/")
     return result
+
+
+def _prepare(cfg: RunConfig, out_dir: Path, rerun: str, url: str | None) -> None:
+    """Refuse a bad mode or telemetry sink before any output goes; then remove an earlier
+    run's outputs (never to be taken for this one's) and write config.json."""
+    from swarmrt.runtime.episode.outputs import clear_outputs
+    from swarmrt.runtime.files import write_atomic
+    from swarmrt.runtime.telemetry.sink import check_sink
+
+    if cfg.run.mode not in ("fast", "inproc"):
+        raise ConfigError(f"run_local runs mode fast or inproc, not {cfg.run.mode!r}")
+    check_sink(rerun, url, cfg.telemetry.decimation)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    clear_outputs(out_dir)
+    write_atomic(out_dir / "config.json", json.dumps(cfg.to_dict(), indent=2) + "\n")
+
+
+def _runner(cfg: RunConfig, grid: GridMap, observers: list, stop: StopAtStepBoundary):
+    """The runner of ``cfg``'s mode, calling every observer and then ``stop`` each step."""
+    def observer(t: int, world: World, rec: EpisodeRecord, links: dict) -> None:
+        for observe in observers:
+            observe(t, world, rec, links)
+        stop.step_done()
+
+    if cfg.run.mode == "fast":
+        from swarmrt.runtime.episode.baselines import batched_runner
+
+        return batched_runner(cfg, grid, [cfg.run.seed], on_step=observer)
+    from swarmrt.runtime.episode.inproc import InprocRunner
+
+    return InprocRunner(cfg, grid, on_step=observer)
+
+
+def _whole_record(result, mode: str) -> EpisodeRecord:
+    """The record a finished runner returns (the fast runner's batch holds one episode)."""
+    return result[0] if mode == "fast" else result
 
 
 def _partial_record(runner, mode: str) -> EpisodeRecord:
