@@ -89,3 +89,24 @@ def test_nstep_returns_cut_at_episode_ends():
 def test_unsupported_action_space_is_refused():
     with pytest.raises(ValueError, match="Discrete or 1-d Box"):
         Agent(3, gym.spaces.MultiBinary(2))
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"num_envs": 0}, "num_envs must be in [1, 1024], got 0"),
+    ({"n_steps": 0}, "n_steps must be >= 1"),
+    ({"gamma": 1.5}, "gamma must be in [0, 1]"),
+    ({"learning_rate": float("nan")}, "learning_rate must be finite"),
+    ({"hidden": 2.5}, "hidden must be int, got 2.5"),
+    ({"num_envs": True}, "num_envs must be int, got True"),
+    ({"anneal_lr": "yes"}, "anneal_lr must be bool"),
+    ({"seed": -1}, "seed must be >= 0"),
+])
+def test_bad_hyperparameters_are_refused_where_they_are_made(kwargs, message):
+    # the Python API (train, Method C's trainer) gets args no config file checked
+    with pytest.raises(ValueError) as info:
+        A2CArgs(**kwargs)
+    assert message in str(info.value)
+
+
+def test_an_int_is_a_float_hyperparameter():
+    assert A2CArgs(gamma=1, learning_rate=1).gamma == 1

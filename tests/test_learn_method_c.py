@@ -202,6 +202,8 @@ def test_the_seed_bound_keeps_every_world_seed_in_int64():
     ({"a2c": {"log_std_init": 500.0}}, "[a2c] log_std_init must be in [-5, 2]"),
     ({"a2c": {"log_std_init": -6}}, "[a2c] log_std_init must be in [-5, 2]"),
     ({"a2c": {"seed": 10**14}}, "[a2c] seed = 100000000000000 is too large"),
+    ({"a2c": {"total_timesteps": 10**12}}, "episodes; at most 100003 (beyond that a seed's"),
+    ({"a2c": {"anneal_lr": 1}}, "[a2c] anneal_lr must be bool, got 1"),
     ({"actions": {"th_max": 2.0}}, "th_max <= 1"),
     ({"system": {"th_b": 1}}, "[system] th_b"),
     ({"actions": {"system": "rule"}}, "[actions] system must be one of thresholds, eq7"),

@@ -27,9 +27,10 @@ Gymnasium environment.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import gymnasium as gym
 import numpy as np
@@ -66,6 +67,49 @@ class A2CArgs:
     """Initial log standard deviation of a Gaussian policy (Box actions)."""
     anneal_lr: bool = False
     """Decrease the learning rate linearly to 0 over the budget."""
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            _check_type(f.name, getattr(self, f.name), f.type)
+        for ok, what in (
+                (1 <= self.num_envs <= MAX_NUM_ENVS,
+                 f"num_envs must be in [1, {MAX_NUM_ENVS}], got {self.num_envs}"),
+                (self.n_steps >= 1, f"n_steps must be >= 1, got {self.n_steps}"),
+                (self.total_timesteps >= 1,
+                 f"total_timesteps must be >= 1, got {self.total_timesteps}"),
+                (0.0 <= self.gamma <= 1.0, f"gamma must be in [0, 1], got {self.gamma}"),
+                (self.learning_rate > 0, f"learning_rate must be > 0, got {self.learning_rate}"),
+                (self.seed >= 0, f"seed must be >= 0, got {self.seed}"),
+                (1 <= self.hidden <= MAX_HIDDEN,
+                 f"hidden must be in [1, {MAX_HIDDEN}], got {self.hidden}"),
+                (self.max_grad_norm > 0, f"max_grad_norm must be > 0, got {self.max_grad_norm}"),
+                (self.vf_coef >= 0, f"vf_coef must be >= 0, got {self.vf_coef}"),
+                (self.ent_coef >= 0, f"ent_coef must be >= 0, got {self.ent_coef}"),
+                (LOG_STD_RANGE[0] <= self.log_std_init <= LOG_STD_RANGE[1],
+                 f"log_std_init must be in [{LOG_STD_RANGE[0]:g}, {LOG_STD_RANGE[1]:g}] (a "
+                 f"standard deviation of {math.exp(LOG_STD_RANGE[0]):.3f} to "
+                 f"{math.exp(LOG_STD_RANGE[1]):.1f} on actions in [-1, 1]), got "
+                 f"{self.log_std_init}")):
+            if not ok:
+                raise ValueError(what)
+
+
+MAX_NUM_ENVS = 1024
+"""Upper bound of :attr:`A2CArgs.num_envs` (worlds in one batch)."""
+MAX_HIDDEN = 1024
+"""Upper bound of :attr:`A2CArgs.hidden` (width of the MLPs' hidden layers)."""
+LOG_STD_RANGE = (-5.0, 2.0)
+"""Allowed :attr:`A2CArgs.log_std_init`: the Gaussian's initial log std on actions in
+[-1, 1]."""
+
+
+def _check_type(name: str, value: object, annotation: str) -> None:
+    """``value`` is of the field's type (an int is a float; a bool is no number), finite."""
+    want = {"int": int, "float": (int, float), "bool": bool}[annotation]
+    if isinstance(value, bool) != (annotation == "bool") or not isinstance(value, want):
+        raise ValueError(f"{name} must be {annotation}, got {value!r}")
+    if annotation == "float" and not math.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value!r}")
 
 
 def layer_init(layer: nn.Linear, std: float = np.sqrt(2), bias: float = 0.0) -> nn.Linear:

@@ -110,14 +110,9 @@ class TrainConfig:
     """The run config of the training episodes (method C; dynamics sections passed through)."""
 
 
-MAX_NUM_ENVS = 1024
-"""Upper bound of ``[a2c] num_envs`` (worlds in one batch)."""
-MAX_HIDDEN = 1024
-"""Upper bound of ``[a2c] hidden`` (width of the MLPs' hidden layers)."""
-LOG_STD_RANGE = (-5.0, 2.0)
-"""Allowed ``[a2c] log_std_init``: the Gaussian's initial log std on actions in [-1, 1]."""
 _SEED_BASE, _SEED_STRIDE = 10_000_000, 100_003
-"""World seeds of training: base + (seed * stride + episode) * worlds + world."""
+"""World seeds of training: base + (seed * stride + episode) * worlds + world; a budget is at
+most ``stride`` episodes, so no two ``[a2c] seed`` share a world."""
 
 _OWN = {"train": TrainSection, "a2c": A2CArgs, "reward": RewardSection,
         "actions": ActionSection}
@@ -143,7 +138,10 @@ def _typed(section: str, cls: type, values: Any) -> Any:
         if isinstance(value, float) and not math.isfinite(value):
             raise ConfigError(f"[{section}] {key} must be finite, got {value!r}")
         out[key] = value
-    return replace(default, **out)
+    try:
+        return replace(default, **out)
+    except ValueError as err:  # the section's own rules (A2CArgs checks its values)
+        raise ConfigError(f"[{section}] {err}") from None
 
 
 def train_config(data: dict[str, Any]) -> TrainConfig:
@@ -167,24 +165,6 @@ def train_config(data: dict[str, Any]) -> TrainConfig:
                       f"validation seeds {t.validate_seed}.."
                       f"{t.validate_seed + t.validate_episodes - 1} must stay below the "
                       f"experiments' (1000..)"),
-                     (1 <= a.num_envs <= MAX_NUM_ENVS,
-                      f"[a2c] num_envs must be in [1, {MAX_NUM_ENVS}], got {a.num_envs}"),
-                     (a.n_steps >= 1, "[a2c] n_steps must be >= 1"),
-                     (a.total_timesteps >= 1, "[a2c] total_timesteps must be >= 1"),
-                     (0.0 <= a.gamma <= 1.0, "[a2c] gamma must be in [0, 1]"),
-                     (a.learning_rate > 0, "[a2c] learning_rate must be > 0"),
-                     (a.seed >= 0, "[a2c] seed must be >= 0"),
-                     (1 <= a.hidden <= MAX_HIDDEN,
-                      f"[a2c] hidden must be in [1, {MAX_HIDDEN}], got {a.hidden}"),
-                     (a.max_grad_norm > 0, f"[a2c] max_grad_norm must be > 0, got "
-                                           f"{a.max_grad_norm}"),
-                     (a.vf_coef >= 0, f"[a2c] vf_coef must be >= 0, got {a.vf_coef}"),
-                     (a.ent_coef >= 0, f"[a2c] ent_coef must be >= 0, got {a.ent_coef}"),
-                     (LOG_STD_RANGE[0] <= a.log_std_init <= LOG_STD_RANGE[1],
-                      f"[a2c] log_std_init must be in [{LOG_STD_RANGE[0]:g}, "
-                      f"{LOG_STD_RANGE[1]:g}] (a standard deviation of "
-                      f"{math.exp(LOG_STD_RANGE[0]):.3f} to {math.exp(LOG_STD_RANGE[1]):.1f} "
-                      f"on actions in [-1, 1]), got {a.log_std_init}"),
                      (2 <= act.th_b_min <= act.th_b_max, "[actions] need 2 <= th_b_min <= "
                                                           "th_b_max"),
                      (0 <= act.th_i_min <= act.th_i_max, "[actions] need 0 <= th_i_min <= "
@@ -198,6 +178,10 @@ def train_config(data: dict[str, Any]) -> TrainConfig:
         if not ok:
             raise ConfigError(what)
     episodes = budget_episodes(a, t)
+    if episodes > _SEED_STRIDE:
+        raise ConfigError(f"[a2c] total_timesteps = {a.total_timesteps} buys {episodes} "
+                          f"episodes; at most {_SEED_STRIDE} (beyond that a seed's training "
+                          f"worlds would be the next seed's)")
     top = max_seed(episodes, a.num_envs)
     if a.seed > top:
         raise ConfigError(f"[a2c] seed = {a.seed} is too large: with {episodes} episode"
