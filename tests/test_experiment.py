@@ -179,8 +179,7 @@ def test_a_retrained_method_c_policy_makes_the_old_runs_incomparable(tmp_path: P
 
 def test_a_run_file_of_another_config_is_an_error(smoke: Path, tmp_path: Path) -> None:
     out = tmp_path / "out"
-    shutil.copytree(smoke, out)
-    (out / "experiment.json").unlink()
+    shutil.copytree(smoke, out)  # the manifest agrees: the run file itself says otherwise
     path = out / "runs" / "A-A-1001.json"
     doc = json.loads(path.read_text())
     doc["config_hash"] = "0" * 16

@@ -22,12 +22,12 @@ from swarmrt.runtime.config import from_dict
 from swarmrt.runtime.lab.calibrate import choose_steps, no_steps_advice
 from swarmrt.runtime.lab.experiment import (
     ExperimentError,
-    code_fingerprint,
     config_hash,
     hashed_config,
     run_experiment,
     runs_csv,
 )
+from swarmrt.runtime.lab.manifest import code_fingerprint
 from swarmrt.runtime.lab.report import Results, load_results, reference_table, write_report
 from swarmrt.runtime.lab.study import StudyError, run_study
 
@@ -196,3 +196,22 @@ def test_a_band_jumped_over_is_said_so_not_raise_max_steps() -> None:
     assert "--max-steps" not in advice
     short = no_steps_advice(np.minimum(curve, 0.4), 0.5, 0.6, 100)
     assert short == "the median reached only 40.0% in 100 steps; raise --max-steps"
+
+
+def test_run_files_without_a_manifest_are_not_reused(tmp_path: Path) -> None:
+    # runs/ kept, experiment.json lost: nobody knows which code made those runs
+    config = _experiment(tmp_path)
+    run_experiment(config, workers=1)
+    (tmp_path / "out" / "experiment.json").unlink()
+    with pytest.raises(ExperimentError, match="dynamics unrecorded"):
+        run_experiment(config, workers=1)
+
+
+@pytest.mark.parametrize("doc", ['{"pairs": {"A-A": "x"}}', '{"pairs": []}', "[1]",
+                                 '{"code": "0", "pairs": {"A-A": {"hash": 1, "config": {}}}}'])
+def test_a_damaged_manifest_is_refused_by_name(tmp_path: Path, doc: str) -> None:
+    config = _experiment(tmp_path)
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out" / "experiment.json").write_text(doc)
+    with pytest.raises(ExperimentError, match="is not an experiment manifest"):
+        run_experiment(config, workers=1)

@@ -26,7 +26,7 @@ Outputs in OUT:
   worker as soon as its batch ends; ``runs/<env>-<method>-<seed>.npz`` holds the trajectory
   of the first episode of each method x environment, for Fig. 7;
 - ``experiment.json``: the effective config and its hash per environment x method, and the
-  :func:`code_fingerprint` of the code that made the runs;
+  :func:`~swarmrt.runtime.lab.manifest.code_fingerprint` of the code that made the runs;
 - ``runs.csv`` (one row per run), ``summary.json``, ``summary.md`` (see :func:`summarise`);
 - ``fig6_final_rates.png``, ``fig6_progress.png``, ``fig7_<env>_<method>.png``.
 
@@ -35,7 +35,7 @@ interrupted experiment continues where it stopped and a finished one only redraw
 summary. More episodes, methods or environments extend the directory; a changed run config
 (say another ``steps``, a redrawn map file: :func:`hashed_config`) into the same directory is
 an error, because its runs would not be comparable with the ones already there, and so is other
-code (:func:`code_fingerprint`, as for a study).
+code (:func:`~swarmrt.runtime.lab.manifest.code_fingerprint`, as for a study).
 """
 
 from __future__ import annotations
@@ -64,6 +64,7 @@ from swarmrt.runtime.config import METHODS, ConfigError, RunConfig, from_dict, r
 from swarmrt.runtime.episode.record import EpisodeRecord
 from swarmrt.runtime.files import write_atomic
 from swarmrt.runtime.lab.checks import check_int, check_names, env_label
+from swarmrt.runtime.lab.manifest import record_entries, recorded_entries
 from swarmrt.runtime.lab.stats import mann_whitney_u, quartiles
 from swarmrt.runtime.progress import Progress
 from swarmrt.sim.maps import BUILTIN_NAMES, MapError, parse_ros_yaml, resolve_env
@@ -310,61 +311,15 @@ def _mismatch(out: Path, pair: str, old: dict[str, Any] | None, new: dict[str, A
             f"Use another --out directory, or delete {out} to start over")
 
 
-DYNAMICS = ("swarmrt.sim", "swarmrt.agents", "swarmrt.runtime.episode",
-            "swarmrt.runtime.bus.impairment", "swarmrt.runtime.config")
-"""The code a run's trajectory depends on (the world, the agents, the runners, the radio)."""
-
-
-def code_fingerprint() -> str:
-    """A hash of the source of :data:`DYNAMICS`: runs made by other code do not compare with
-    these (a changed kernel changes every trajectory while every config stays the same). A
-    retrained Method C policy is caught per pair or cell instead: Method C's config hash
-    includes the policy file's content (:func:`hashed_config`), so the A and B runs stay
-    valid when only the policy changes."""
-    import importlib.util
-
-    digest = hashlib.sha256()
-    for name in DYNAMICS:
-        spec = importlib.util.find_spec(name)
-        if spec is None or spec.origin is None:
-            raise ExperimentError(f"cannot find the source of {name}")
-        origin = Path(spec.origin)
-        files = sorted(origin.parent.rglob("*.py")) if origin.name == "__init__.py" \
-            else [origin]
-        for f in files:
-            digest.update(f.relative_to(origin.parent).as_posix().encode())
-            digest.update(f.read_bytes())
-    return digest.hexdigest()[:16]
-
-
-def other_code(out: Path, recorded: str | None, code: str) -> str:
-    """The error for an OUT whose runs were made by other code (experiments and studies)."""
-    return (f"{out} holds runs made by other code (dynamics {recorded or 'unrecorded'}, this "
-            f"swarmrt's {code}): they would not compare. Use another --out directory, or "
-            f"delete {out} to start over")
-
-
 def _check_manifest(out: Path, configs: dict[str, tuple[str, dict[str, Any]]]) -> None:
     """Compare with OUT/experiment.json (the same code, the same config of every pair
     already there), then record the code and the union of the pairs."""
     path = out / "experiment.json"
-    old: dict[str, Any] = {}
-    code = code_fingerprint()
-    if path.exists():
-        try:
-            doc = json.loads(path.read_text())
-            old = doc["pairs"]
-        except (ValueError, KeyError, TypeError):
-            raise ExperimentError(f"{path} is not an experiment manifest; use another --out "
-                                  f"directory, or delete {out}") from None
-        if old and doc.get("code") != code:
-            raise ExperimentError(other_code(out, doc.get("code"), code))
+    old = recorded_entries(path, "pairs", ExperimentError)
     for pair, (h, data) in configs.items():
         if pair in old and old[pair]["hash"] != h:
-            raise ExperimentError(_mismatch(out, pair, old[pair].get("config"), data))
-    merged = {**old, **{p: {"hash": h, "config": d} for p, (h, d) in configs.items()}}
-    write_atomic(path, json.dumps({"code": code, "pairs": merged}, indent=2, sort_keys=True)
-                 + "\n")
+            raise ExperimentError(_mismatch(out, pair, old[pair]["config"], data))
+    record_entries(path, "pairs", old, configs)
 
 
 # -- one worker task -----------------------------------------------------------------------

@@ -30,7 +30,8 @@ count per step, the events) and the partition measures of every scenario window
 
 Resuming: a run whose file exists with the same config hash is not run again; a changed cell
 config into the same OUT is an error (its runs would not compare with those there), and so is
-changed code (:func:`code_fingerprint` of the sim, agents, runners and radio, in study.json).
+changed code (:func:`~swarmrt.runtime.lab.manifest.code_fingerprint` of the sim, agents,
+runners and radio, in study.json).
 ``--estimate`` times one batch of each cost class (the unimpaired cells and references to the
 end, the others for a prefix of the steps scaled by their unimpaired cell's profile) and
 extrapolates the sweep's time (:func:`estimate_sweep`).
@@ -68,15 +69,14 @@ from swarmrt.runtime.lab.experiment import (
     _execute,
     _finished,
     batch_size,
-    code_fingerprint,
     config_hash,
     env_slug,
     hashed_config,
-    other_code,
     run_slug,
     split_runs,
     step_batch,
 )
+from swarmrt.runtime.lab.manifest import record_entries, recorded_entries
 from swarmrt.sim.maps import MapError, resolve_env
 
 REFERENCES = ("random", *BASELINES)
@@ -503,17 +503,7 @@ def _manifest(study: Study, hashes: dict[str, tuple[str, dict[str, Any]]]) -> No
     """Compare with OUT/study.json (the same code, the same config of every cell already
     there), then record the study and the union of the cells."""
     path = study.out / "study.json"
-    old: dict[str, Any] = {}
-    code = code_fingerprint()
-    if path.exists():
-        try:
-            doc = json.loads(path.read_text())
-            old = doc["cells"]
-        except (ValueError, KeyError, TypeError):
-            raise StudyError(f"{path} is not a study manifest; use another --out directory, "
-                             f"or delete {study.out}") from None
-        if old and doc.get("code") != code:
-            raise StudyError(other_code(study.out, doc.get("code"), code))
+    old = recorded_entries(path, "cells", StudyError)
     for label, (h, config) in hashes.items():
         if label in old and old[label]["hash"] != h:
             what = ("another Method C policy (its file's content differs)"
@@ -524,9 +514,7 @@ def _manifest(study: Study, hashes: dict[str, tuple[str, dict[str, Any]]]) -> No
             raise StudyError(f"{study.out} already holds runs of {label} made with {what}. "
                              f"Use another --out directory, or delete {study.out} to start "
                              f"over")
-    cells = {**old, **{label: {"hash": h, "config": c} for label, (h, c) in hashes.items()}}
-    doc = {"study": describe(study), "code": code, "cells": cells}
-    write_atomic(path, json.dumps(doc, indent=1, sort_keys=True) + "\n")
+    record_entries(path, "cells", old, hashes, study=describe(study))
 
 
 def describe(study: Study) -> dict[str, Any]:
