@@ -32,6 +32,7 @@ import urllib.error
 import urllib.request
 from pathlib import Path
 
+import numpy as np
 import pytest
 from conftest import HAS_VULKAN
 
@@ -179,6 +180,7 @@ RUN_BY: dict[str, str] = {
         "tests/test_learn_method_c.py::test_a_trained_policy_runs_method_c_without_torch",
     "swarmrt maps --out results/maps": f"{_HERE}::test_maps_writes_every_builtin_map",
     "swarmrt maps --out DIR": f"{_HERE}::test_maps_writes_every_builtin_map",
+    "swarmrt maps --out DIR --scale 1": f"{_HERE}::test_maps_at_scale_1_load_back_as_the_builtin_maps",
     ".venv/bin/python -m swarmrt.runtime.telemetry.screenshot results/b/run.rrd "
     "docs/rerun_view.png --renderer vulkan": "tests/test_telemetry.py::test_render_rrd_draws_the_whole_run",
     ".venv/bin/python -m swarmrt.runtime.telemetry.screenshot runs/42/run.rrd shot.png "
@@ -186,6 +188,7 @@ RUN_BY: dict[str, str] = {
     "swarmrt telemetry": f"{_DOCKER}::test_episode_completes_with_every_output",
     "--rerun save|spawn|connect|web|off": f"{_HERE}::test_rerun_spawn_from_the_cli",
     "--rerun spawn": f"{_HERE}::test_rerun_spawn_from_the_cli",
+    "--rerun save": "tests/test_cli_run.py::test_a_saved_recording_is_listed_without_a_warning",
     "--rerun web": f"{_HERE}::test_rerun_web_from_the_cli_serves_the_viewer_while_it_runs",
     "--rerun connect --url rerun+http://127.0.0.1:9876/proxy":
         f"{_HERE}::test_rerun_connect_from_the_cli_streams_every_frame_to_the_viewer",
@@ -360,6 +363,18 @@ def test_maps_writes_every_builtin_map(tmp_path: Path) -> None:
             assert im.size[0] > 100 and im.size[1] > 100 and len(im.getcolors(1 << 16)) >= 2
 
 
+def test_maps_at_scale_1_load_back_as_the_builtin_maps(tmp_path: Path) -> None:
+    """docs/maps.md: pictures of one pixel a cell are the maps to edit into variants."""
+    from swarmrt.sim.maps import load_map, resolve_env
+
+    proc = subprocess.run([*SWARMRT, "maps", "--out", str(tmp_path), "--scale", "1"],
+                          capture_output=True, text=True, cwd=ROOT, timeout=300, check=False)
+    assert proc.returncode == 0, proc.stderr
+    for name in ("A", "B", "C"):
+        builtin, picture = resolve_env(name), load_map(tmp_path / f"{name}.png")
+        assert np.array_equal(picture.occupied, builtin.occupied), name
+
+
 def test_calibrate_on_a_tiny_budget_from_the_cli() -> None:
     proc = subprocess.run([*SWARMRT, "calibrate", "--episodes", "2", "--low", "0.03", "--high",
                            "0.06", "--max-steps", "400"], capture_output=True, text=True,
@@ -428,6 +443,7 @@ def test_rerun_connect_from_the_cli_streams_every_frame_to_the_viewer(tmp_path: 
             viewer.wait(30)
         except subprocess.TimeoutExpired:
             viewer.kill()
+    assert not (tmp_path / "out" / "run.rrd").exists()  # README: live instead of the file
     frames = read_rrd(saved)["/world/robots"].to_pylist()
     # one frame per step, 1..60, as in the run.rrd of --rerun save
     assert sorted(r["step"] for r in frames if r["step"] is not None) == list(range(1, 61))
