@@ -552,3 +552,31 @@ def test_the_geometry_radio_gives_the_in_process_trajectory(tmp_path):
     assert links["dropped"] == ref["links"]["radio"]["dropped"] > 0
     assert links["delivered"] == ref["links"]["radio"]["delivered"]
     no_tracebacks(run.logs())
+
+
+def test_a_router_that_exits_at_start_is_named_with_its_logs_last_line(tmp_path: Path,
+                                                                        monkeypatch) -> None:
+    """A router that cannot start (a damaged certificate, a taken port) exits within
+    milliseconds: the launcher says so at once, with the reason from its log, and starts no
+    other role, instead of 'nothing listens' after a timeout."""
+    from swarmrt.runtime.roles import launcher
+
+    plan = launcher.Launcher._plan_children
+
+    def failing_router(self) -> None:
+        plan(self)
+        self.children["router"].argv = [sys.executable, "-c", (
+            "import sys; print('INFO starting'); "
+            "print('ERROR section end \"CERTIFICATE\" missing'); sys.exit(3)")]
+
+    monkeypatch.setattr(launcher.Launcher, "_plan_children", failing_router)
+    run = launcher.Launcher(from_dict(small_config()), tmp_path / "out", rerun="off")
+    started = time.monotonic()
+    with pytest.raises(launcher.RunFailed) as info:
+        run.run()
+    message = str(info.value)
+    assert message.startswith("the router exited with code 3 before it listened on tcp/")
+    assert 'ERROR section end "CERTIFICATE" missing' in message and "router.log" in message
+    assert time.monotonic() - started < launcher.ROUTER_START
+    assert [c.role for c in run.children.values() if c.proc is not None] == ["router"]
+    assert not (tmp_path / "out" / "run.json").exists()

@@ -409,3 +409,36 @@ def test_a_rule_naming_a_robot_the_run_does_not_have_is_refused() -> None:
     with pytest.raises(RunConfigError, match=r"impairment\[1\]: robot/4 is no robot"):
         from_dict({"run": {"robots": 4}, "impairment": [{"loss": 0.1, "to": "robot/*"},
                                                          {"loss": 0.1, "from": "robot/4"}]})
+
+
+@pytest.mark.parametrize("keys, ok", [
+    (["radio/robot/999/report"], False),
+    (["radio/robot/4/report"], False),
+    (["radio/robot/3/report"], True),
+    (["radio/robot/*/report", "radio/robot/7/**"], False),
+    (["radio/**"], True),
+    (["radio/swarm/999/cmd"], True),  # swarm ids are made during the run: any may come
+    (["radio/*/999/*"], True),  # swarm 999's command and stats
+])
+def test_a_key_pattern_must_select_a_radio_key_of_the_runs_robots(keys, ok) -> None:
+    """``swarmrt fault loss --keys radio/robot/999/report`` on a run of 4 robots was accepted:
+    a rule that selects nothing, a live-fault slot used, an event recorded."""
+    fault = {"step": 5, "action": "loss", "args": {"loss": 0.5, "keys": keys}}
+    if ok:
+        assert ImpairmentModel(1).apply_fault(fault, robots=4)
+    else:
+        with pytest.raises(ConfigError, match=r"key pattern 'radio/robot/\d+/.*' selects no "
+                                              r"radio key of this run \(its robots are "
+                                              r"robot/0 \.\. robot/3\)"):
+            ImpairmentModel(1).apply_fault(fault, robots=4)
+    assert ImpairmentModel(1).apply_fault(fault)  # no run to check against: accepted
+
+
+def test_a_config_rule_on_a_robot_key_the_run_lacks_is_refused() -> None:
+    from swarmrt.runtime.config import ConfigError as RunConfigError
+    from swarmrt.runtime.config import from_dict
+
+    with pytest.raises(RunConfigError, match=r"impairment\[0\]: key pattern "
+                                             r"'radio/robot/4/report' selects no radio key"):
+        from_dict({"run": {"robots": 4},
+                   "impairment": [{"loss": 0.1, "keys": ["radio/robot/4/report"]}]})

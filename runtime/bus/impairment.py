@@ -775,8 +775,9 @@ def _fault_parts(command: Mapping[str, Any]) -> tuple[int, str, Mapping[str, Any
 
 
 def check_robots(rule: Rule, robots: int | None, where: str) -> None:
-    """Refuse a rule that names a robot a run of ``robots`` robots does not have (it would
-    select nothing); None: the run is not known, nothing to check."""
+    """Refuse a rule that names a robot a run of ``robots`` robots does not have, as an
+    endpoint or in a key pattern that then selects no radio key (it would select nothing);
+    None: the run is not known, nothing to check."""
     if robots is None:
         return
     groups = (rule.senders, rule.receivers, *(rule.between or ()))
@@ -785,6 +786,10 @@ def check_robots(rule: Rule, robots: int | None, where: str) -> None:
         if chunks[0] == "robot" and is_id(chunks[-1]) and int(chunks[-1]) >= robots:
             raise ConfigError(f"{where}: {name} is no robot of this run (robot/0 .. "
                               f"robot/{robots - 1})")
+    for expr in rule.keys:
+        if not matches_a_radio_key(expr, robots):
+            raise ConfigError(f"{where}: key pattern {expr!r} selects no radio key of this "
+                              f"run (its robots are robot/0 .. robot/{robots - 1})")
 
 
 def _fault_rule(step: int, action: str, args: Mapping[str, Any]) -> Rule:

@@ -443,14 +443,16 @@ def is_id(text: str) -> bool:
     return _INT_RE.match(text) is not None
 
 
-def matches_a_radio_key(expr: str) -> bool:
-    """Whether key expression ``expr`` (below ``swarmrt/<run>/``) matches at least one radio key.
+def matches_a_radio_key(expr: str, robots: int | None = None) -> bool:
+    """Whether key expression ``expr`` (below ``swarmrt/<run>/``) matches at least one radio key
+    (with ``robots``, of a run of that many robots: robot ids 0 .. robots - 1).
 
     A wildcard matches an id whatever its value, so trying id 0 and every id ``expr`` spells
     out tries every way it can match."""
     ids = {"0", *(chunk for chunk in check_expr(expr) if is_id(chunk))}
     return any(key_matches(expr, re.sub(r"<[a-z]+>", ident, route.pattern))
-               for route in ROUTES.values() if route.link == "radio" for ident in ids)
+               for route in ROUTES.values() if route.link == "radio" for ident in ids
+               if robots is None or "<robot>" not in route.pattern or int(ident) < robots)
 
 
 @lru_cache(maxsize=65536)

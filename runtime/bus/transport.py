@@ -501,8 +501,14 @@ def run_router(listen: str, tls: TlsFiles | None = None,
     return 0
 
 
-def wait_listening(endpoint: str, timeout: float = 5.0) -> None:
-    """Block until something accepts TCP connections at ``endpoint``; TimeoutError otherwise."""
+class ListenerExited(RuntimeError):
+    """The process that was to listen on an endpoint exited before it did."""
+
+
+def wait_listening(endpoint: str, timeout: float = 5.0,
+                   alive: Callable[[], bool] | None = None) -> None:
+    """Block until something accepts TCP connections at ``endpoint``: TimeoutError after
+    ``timeout`` s, ListenerExited as soon as ``alive()`` (the listener's process) is false."""
     host, port = _host_port(endpoint)
     deadline = time.monotonic() + timeout
     while True:
@@ -510,6 +516,8 @@ def wait_listening(endpoint: str, timeout: float = 5.0) -> None:
             with socket.create_connection((host, port), timeout=0.2):
                 return
         except OSError:
+            if alive is not None and not alive():
+                raise ListenerExited(f"it exited before it listened on {endpoint}") from None
             if time.monotonic() >= deadline:
                 raise TimeoutError(f"nothing listens on {endpoint} after {timeout} s") from None
             time.sleep(0.02)

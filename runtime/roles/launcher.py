@@ -47,6 +47,9 @@ from swarmrt.runtime.progress import Progress
 
 STOP_GRACE = 5.0
 """Seconds a child has between SIGTERM and SIGKILL."""
+ROUTER_START = 120.0
+"""Seconds a router that is still running may take to listen (a loaded machine imports zenoh
+slowly); one that exits is reported at once."""
 ROLE_GRACE = 3.0
 """Seconds the roles have to exit by themselves once the sim is gone (they see its final
 clock or its token vanish, and say so in their logs) before they are stopped."""
@@ -156,7 +159,6 @@ class Launcher:
 
     def run(self) -> dict[str, Any]:
         """Run the episode; returns result.json's content."""
-        from swarmrt.runtime.bus.transport import wait_listening
         from swarmrt.runtime.episode.outputs import (  # (matplotlib: not in the role processes)
             clear_outputs,
         )
@@ -182,8 +184,7 @@ class Launcher:
         interrupted: KeyboardInterrupt | None = None
         with stop_signals():
             try:
-                self._start(self.children["router"])
-                wait_listening(self.endpoint, timeout=10.0)
+                self._start_router()
                 # Fill the kernel cache before any role starts: a robot's wait for the sim's
                 # join answer is bounded by ready_timeout, and on a fresh machine compiling
                 # the kernels alone can take longer (a first `make run` lost every robot that
@@ -228,6 +229,24 @@ class Launcher:
         if "started_at" in result:
             result["startup_seconds"] = round(result["started_at"] - launched_at, 2)
         return result
+
+    def _start_router(self) -> None:
+        """Start the router and wait until it listens; RunFailed, naming its log and the
+        log's last line, when it exits first or does not listen within ROUTER_START s."""
+        from swarmrt.runtime.bus.transport import ListenerExited, wait_listening
+
+        router = self.children["router"]
+        self._start(router)
+        try:
+            wait_listening(self.endpoint, timeout=ROUTER_START,
+                           alive=lambda: router.proc.poll() is None)
+        except ListenerExited:
+            code = router.proc.wait()
+            raise RunFailed(f"the router exited with code {code} before it listened on "
+                            f"{self.endpoint}: {last_line(router.log_path)} (see "
+                            f"{router.log_path})") from None
+        except TimeoutError as err:
+            raise RunFailed(f"the router: {err}; see {router.log_path}") from None
 
     def _telemetry_stats(self) -> dict[str, Any] | None:
         """The telemetry process's counts (its TELEMETRY_STATS file), if it ran and left them."""
@@ -351,6 +370,15 @@ class Launcher:
                 child.reported = True
                 print(f"swarmrt: {child.role} exited with code {child.proc.returncode}; see "
                       f"{child.log_path}", file=sys.stderr)
+
+
+def last_line(log: Path, limit: int = 300) -> str:
+    """The last non-empty line of a log (cut to ``limit`` characters), or what is missing."""
+    try:
+        lines = [line for line in log.read_text(errors="replace").splitlines() if line.strip()]
+    except OSError as err:
+        return f"its log cannot be read ({err.strerror})"
+    return lines[-1].strip()[:limit] if lines else "its log is empty"
 
 
 def _signal(proc: subprocess.Popen, sig: int) -> None:
