@@ -13,8 +13,10 @@ commands, and errors for people.
   saying so; in the secure run, no certificate and a robot's certificate get nothing;
 - a step that waits for a held robot: the status, published from inside the sim's wait,
   names the robot and how long the step has waited;
-- every command against a run that has ended and a directory that holds none: one line, what
-  was wrong and what to do, a non-zero exit, no traceback;
+- every command against a run that has ended and a directory that holds none, a run.json
+  with a bad endpoint or run id (named as run.json's), an operator certificate cut short (exit
+  2, naming the file, not "cannot reach" a live run): one line, what was wrong and what to do,
+  a non-zero exit, no traceback;
 - the harness that fails a test when a role logs a traceback (conftest's ``no_role_raised``).
 """
 
@@ -571,11 +573,17 @@ def _dead_pid() -> int:
 @pytest.fixture(scope="module")
 def dirs(tmp_path_factory):
     """An empty directory, a run that has ended, one whose launcher died, and one whose
-    router nobody answers at (its launcher, this process, still alive)."""
+    router nobody answers at (its launcher, this process, still alive); an operator's
+    certificate directory whose cert.pem is cut short (``damaged``)."""
+    from swarmrt.runtime.ops import keys as pki
+
     base = tmp_path_factory.mktemp("nothing")
+    pki.issue(base / "keys", robots=1, pool=1)
+    damaged = base / "keys" / "operator"
+    (damaged / "cert.pem").write_bytes((damaged / "cert.pem").read_bytes()[:150])
     # a role keeps trying to reach its router for ready_timeout: short here, as nobody is there
     cfg = from_dict(small_config(runtime={"ready_timeout": 5.0})).to_dict()
-    made = {"empty": base / "empty"}
+    made = {"empty": base / "empty", "damaged": damaged}
     made["empty"].mkdir()
     for name, extra in (("ended", {"ended_at": time.time(), "exit": 0}),
                         ("dead", {"launcher_pid": _dead_pid()}),
@@ -585,7 +593,13 @@ def dirs(tmp_path_factory):
                         # run.json fields of the wrong type used to end in a traceback
                         ("bad-end", {"ended_at": "yesterday"}), ("far-end", {"ended_at": 1e300}),
                         ("big-pid", {"launcher_pid": 99999999999}), ("tls-number", {"tls": 5}),
-                        ("endpoint-number", {"endpoint": 123})):
+                        ("endpoint-number", {"endpoint": 123}),
+                        # a live run whose operator certificate is damaged: not "cannot reach"
+                        ("damaged-tls", {"launcher_pid": os.getpid(), "tls": str(damaged)}),
+                        # a bad endpoint or run id used to read as the command's own options
+                        ("endpoint-garbage", {"endpoint": "garbage"}),
+                        ("endpoint-empty", {"endpoint": ""}), ("run-id-slash", {"run_id": "a/b"}),
+                        ("run-id-empty", {"run_id": ""})):
         out = base / name
         (out / "logs").mkdir(parents=True)
         (out / "config.json").write_text(json.dumps(cfg))
@@ -611,6 +625,18 @@ COMMANDS = [
     ("fault show --run {unreachable} --tls {empty}", 2, "--tls \\S+empty: no ca.pem"),
     ("status --run {ended} --tls {empty}", 2, "--tls \\S+empty: no ca.pem, cert.pem, key.pem"),
     ("fault show --run {ended}", 1, "has ended"),
+    ("status --run {unreachable} --tls {damaged}", 2, "--tls \\S+operator/cert.pem: not a PEM "
+     "certificate \\([^/]*\\)$"),  # cryptography's reason, without its link
+    ("fault show --run {unreachable} --tls {damaged}", 2, "--tls \\S+operator/cert.pem: not a "
+     "PEM certificate"),
+    ("status --run {damaged-tls}", 2, "\\S+operator/cert.pem: not a PEM certificate"),
+    ("fault loss --loss 0.1 --run {damaged-tls}", 2, "operator/cert.pem: not a PEM certificate"),
+    *((f"status --run {{{name}}}", 1,
+       f"{name}/run.json is not a run's run.json \\({says}.*\\); is ")
+      for name, says in (("endpoint-garbage", "endpoint 'garbage': expected <protocol>/<address>"),
+                         ("endpoint-empty", "endpoint '': expected <protocol>/<address>"),
+                         ("run-id-slash", "bad run id 'a/b': one chunk of letters"),
+                         ("run-id-empty", "bad run id '': one chunk"))),
     *((f"status --run {{{name}}}", 1, f"run.json is not a run's run.json \\({field} is ")
       for name, field in (("bad-end", "ended_at"), ("far-end", "ended_at"),
                           ("big-pid", "launcher_pid"), ("tls-number", "tls"),

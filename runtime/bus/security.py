@@ -262,15 +262,27 @@ class TlsFiles:
                 f"{CERT_FILE} and {KEY_FILE}; `swarmrt keys --out DIR` writes one per role)")
         return files
 
+    def check(self) -> None:
+        """Raise ValueError, in one line naming the file, unless these files can authenticate:
+        both certificates PEM and valid now, the certificate signed by ``ca.pem``, the key a
+        PEM private key and the certificate's own. (Found here, a damaged file is not taken
+        for a router that does not answer.)"""
+        ca, cert = load_certificate(self.ca), load_certificate(self.cert)
+        check_valid_now(ca, self.ca)
+        check_valid_now(cert, self.cert)
+        try:
+            cert.verify_directly_issued_by(ca)
+        except Exception:  # InvalidSignature, ValueError (another issuer), TypeError
+            raise ValueError(f"{self.cert}: not signed by the CA of {self.ca}") from None
+        if _public_der(load_private_key(self.key)) != _public_der(cert):
+            raise ValueError(f"{self.key}: not the key of {self.cert} (a key of another "
+                             "certificate?)")
+
     def common_name(self) -> str:
         """The common name of the certificate (the role it was issued to)."""
-        from cryptography import x509
         from cryptography.x509.oid import NameOID
 
-        try:
-            cert = x509.load_pem_x509_certificate(self.cert.read_bytes())
-        except ValueError as err:
-            raise ValueError(f"{self.cert}: not a PEM certificate ({err})") from None
+        cert = load_certificate(self.cert)
         names = cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)
         if not names:
             raise ValueError(f"{self.cert}: the certificate has no common name")
@@ -283,6 +295,61 @@ class TlsFiles:
             return identity(name)
         except ValueError as err:
             raise ValueError(f"{self.cert}: {err}") from None
+
+
+def load_certificate(path: Path):
+    """The PEM certificate in ``path``; ValueError naming the file when it holds none."""
+    from cryptography import x509
+
+    try:
+        return x509.load_pem_x509_certificate(_read(path))
+    except ValueError as err:
+        raise ValueError(f"{path}: not a PEM certificate ({_reason(err)})") from None
+
+
+def load_private_key(path: Path):
+    """The (unencrypted) PEM private key in ``path``; ValueError naming the file otherwise."""
+    from cryptography.hazmat.primitives import serialization
+
+    try:
+        return serialization.load_pem_private_key(_read(path), None)
+    except (ValueError, TypeError) as err:  # TypeError: encrypted, or no private key at all
+        raise ValueError(f"{path}: not an unencrypted PEM private key ({_reason(err)})"
+                         ) from None
+
+
+def _reason(err: Exception) -> str:
+    """cryptography's reason for refusing a file, without the link to its FAQ."""
+    return re.sub(r"\s*See https?://\S+ for more details\.", "", str(err))
+
+
+def _read(path: Path) -> bytes:
+    try:
+        return Path(path).read_bytes()
+    except OSError as err:
+        raise ValueError(f"{path}: cannot be read ({err.strerror or err})") from None
+
+
+def check_valid_now(cert, path: Path) -> None:
+    """Raise ValueError, naming ``path``, when certificate ``cert`` has expired or is not valid
+    yet (a clock set wrong, or a certificate issued for later)."""
+    import datetime as dt
+
+    now = dt.datetime.now(dt.UTC)
+    if now > cert.not_valid_after_utc:
+        raise ValueError(f"{path}: expired on {cert.not_valid_after_utc:%Y-%m-%d %H:%M} UTC")
+    if now < cert.not_valid_before_utc:
+        raise ValueError(f"{path}: not valid before {cert.not_valid_before_utc:%Y-%m-%d %H:%M}"
+                         " UTC (is this machine's clock right?)")
+
+
+def _public_der(holder) -> bytes:
+    """The public key of a certificate or a private key, as bytes to compare."""
+    from cryptography.hazmat.primitives import serialization
+
+    public = holder.public_key()
+    return public.public_bytes(serialization.Encoding.DER,
+                               serialization.PublicFormat.SubjectPublicKeyInfo)
 
 
 def tls_from_env() -> TlsFiles | None:

@@ -55,14 +55,15 @@ def radio_args(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def check_tls(args: argparse.Namespace) -> None:
-    """A ``--tls`` (or ``SWARMRT_TLS``) that is not a certificate directory is a bad argument
-    (exit 2), found before any run is looked for."""
+    """A ``--tls`` (or ``SWARMRT_TLS``) that is not a certificate directory, or whose files
+    cannot authenticate (a damaged certificate, a key of another, expired), is a bad argument
+    (exit 2), found before any run is looked for: else it reads as a run nobody answers for."""
     if args.tls is not None:
         from swarmrt.runtime.bus.security import TlsFiles
 
         try:
-            TlsFiles.from_dir(args.tls)
-        except FileNotFoundError as err:
+            TlsFiles.from_dir(args.tls).check()
+        except (FileNotFoundError, ValueError) as err:
             raise ValueError(f"--tls {err}") from None
 
 

@@ -11,20 +11,32 @@ from swarmrt.runtime.ops.keys import DEFAULT_DAYS, DEFAULT_ROUTER_HOSTS
 
 def roster_of(args: argparse.Namespace) -> tuple[int, int]:
     """(robots, pool) from --robots/--pool, or from a run config (pool = swarm_agents + 1,
-    as ``swarmrt up`` and docker-compose start it)."""
+    as ``swarmrt up`` and docker-compose start it). Both given must agree: the run takes its
+    roster from the config, so a flag that says otherwise would issue certificates or render
+    services for a run that never happens."""
     robots, pool = args.robots, args.pool
     if args.config is not None:
         from swarmrt.runtime.roles.base import load_run_config
 
         cfg = load_run_config(args.config)
-        robots = cfg.run.robots if robots is None else robots
-        pool = cfg.system.swarm_agents + 1 if pool is None else pool
+        _refuse_contradiction("--robots", robots, cfg.run.robots,
+                              f"[run] robots = {cfg.run.robots} of {args.config}")
+        _refuse_contradiction("--pool", pool, cfg.system.swarm_agents + 1,
+                              f"[system] swarm_agents = {cfg.system.swarm_agents} of "
+                              f"{args.config} (a pool of {cfg.system.swarm_agents + 1})")
+        robots, pool = cfg.run.robots, cfg.system.swarm_agents + 1
     if robots is None or pool is None:
         raise ValueError("name the run's roles: --robots N --pool K, or --config FILE")
     from swarmrt.runtime.config import check_roster
 
     check_roster(robots, pool)
     return robots, pool
+
+
+def _refuse_contradiction(flag: str, given: int | None, configured: int, where: str) -> None:
+    if given is not None and given != configured:
+        raise ValueError(f"{flag} {given} contradicts {where}: the run takes the config's; "
+                         f"drop {flag}, or change the config")
 
 
 def cmd_keys(args: argparse.Namespace) -> int:
@@ -65,9 +77,11 @@ def add_commands(sub) -> None:
     p.add_argument("--force", action="store_true", help="replace every key (a new CA)")
     p.add_argument("--keep", action="store_true",
                    help="keep what is there, and with its CA issue what is missing and "
-                        "re-issue what no longer holds (not signed by that CA; the router's "
-                        "when --router-host changes); refused, saying what to do, when that "
-                        "needs ca/ca.key and it is gone: never a new CA under kept certificates")
+                        "re-issue what no longer holds (damaged, expired, not signed by that "
+                        "CA, issued to another role, a key not its certificate's or not mode "
+                        "0600; the router's when --router-host changes); refused, saying what "
+                        "to do, when that needs ca/ca.key and it is gone: never a new CA "
+                        "under kept certificates")
     p.set_defaults(func=cmd_keys)
 
 
@@ -79,9 +93,13 @@ def cmd_compose(args: argparse.Namespace) -> int:
 
     robots, pool = roster_of(args)
     try:
-        template = args.template.read_text()
+        template = args.template.read_text(encoding="utf-8")
     except OSError as err:
         raise ValueError(f"cannot read the template {args.template}: {err}") from None
+    except UnicodeDecodeError as err:
+        raise ValueError(f"the template {args.template} is not UTF-8 text (byte "
+                         f"{err.object[err.start]:#04x} at offset {err.start}): give a "
+                         "docker-compose.yml") from None
     text = render(template, robots, pool)
     if args.out is None:
         sys.stdout.write(text)

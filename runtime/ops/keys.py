@@ -17,10 +17,13 @@ Keys are ECDSA P-256 (rustls, Zenoh's TLS, takes it; generating one takes ~1 ms)
 certificates are for client authentication only, the router's for server authentication only,
 so neither can stand in for the other. A directory that already holds keys is refused unless
 ``force`` (replace everything: a new CA) or ``keep``: the existing CA issues the identities that
-are missing (e.g. after adding robots) and re-issues those that no longer hold (not signed by
-it; the router's when ``router_hosts`` changes; without ``router_hosts`` the directory's stay).
-``keep`` never puts a new CA under certificates it keeps: when a signature is needed and
-``ca/ca.key`` is gone (or ``ca/ca.pem``), it refuses and says to restore it or use ``force``.
+are missing (e.g. after adding robots) and re-issues those that no longer hold
+(:func:`identity_problem`: damaged, expired, not signed by it, issued to another role, a key
+not the certificate's or open to others; the router's when ``router_hosts`` changes; without
+``router_hosts`` the directory's stay). ``keep`` never puts a new CA under certificates it
+keeps: when a signature is needed and ``ca/ca.key`` is gone (or ``ca/ca.pem``), it refuses
+and says to restore it or use ``force``; it refuses an expired CA, and a ``ca/ca.key`` open to
+others, too. Every path an issue writes is checked before anything is removed or written.
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ import ipaddress
 import json
 import os
 import shutil
+import stat
 from pathlib import Path
 
 from swarmrt.runtime.bus.security import (
@@ -39,12 +43,16 @@ from swarmrt.runtime.bus.security import (
     ROUTER,
     Identity,
     TlsFiles,
+    check_valid_now,
     identity,
+    load_certificate,
     roster,
 )
 
 DEFAULT_ROUTER_HOSTS = ("localhost", "127.0.0.1", "router-body", "router-radio")
 """Names the router's certificate is valid for: this machine, and the compose routers."""
+UP_ROUTER_HOST = "127.0.0.1"
+"""The address ``swarmrt up`` dials its router at: a ``--keys`` router certificate's host."""
 DEFAULT_DAYS = 365
 MAX_DAYS = 100 * 366
 """The longest validity ``--days`` may ask for (a date far past it is beyond X.509's 9999)."""
@@ -234,9 +242,11 @@ def issue(out: Path, robots: int, pool: int, router_hosts: tuple[str, ...] | Non
 
     Refused (:class:`KeysExist`) when ``out`` holds keys already, unless ``force`` (a new CA,
     everything replaced) or ``keep``: the existing CA issues what is missing, and re-issues
-    what no longer holds (a certificate its CA did not sign, the router's when its hosts
-    change); refused (ValueError) when that needs the CA's key and ``ca/ca.key`` is gone, or
-    when certificates are there without the CA that signed them (never a new CA under them).
+    what no longer holds (:func:`identity_problem`; the router's when its hosts change);
+    refused (ValueError) when that needs the CA's key and ``ca/ca.key`` is gone, when the CA
+    has expired or its key is open to others, or when certificates are there without the CA
+    that signed them (never a new CA under them). Refused (ValueError), before anything is
+    removed or written, when a path it writes is in the way (a file where a directory goes).
     """
     if force and keep:
         raise ValueError("--force replaces every key, --keep keeps them: pass one")
@@ -247,13 +257,14 @@ def issue(out: Path, robots: int, pool: int, router_hosts: tuple[str, ...] | Non
         router_hosts = (keep and issued_hosts(out)) or DEFAULT_ROUTER_HOSTS
     hosts = _check_hosts(tuple(router_hosts))
     identities = roster(robots, pool)
+    wanted: list[tuple[str, str, tuple[str, ...]]] = [(ROUTER, ROUTER, hosts)]
+    wanted += [(who.dirname, who.name, ()) for who in identities]
+    _refuse_what_is_in_the_way(out, [d for d, _, _ in wanted])
     held = _held(out)
     if held and not (force or keep):
         raise KeysExist(f"{out} already holds keys ({', '.join(held[:4])}"
                         f"{', ...' if len(held) > 4 else ''}): pass --force to replace them "
                         "all (a new CA), or --keep to add only what is missing")
-    wanted: list[tuple[str, str, tuple[str, ...]]] = [(ROUTER, ROUTER, hosts)]
-    wanted += [(who.dirname, who.name, ()) for who in identities]
     ca = _kept_authority(out, wanted) if keep else None
     out.mkdir(parents=True, exist_ok=True)
     ignore = out / ".gitignore"
@@ -266,7 +277,7 @@ def issue(out: Path, robots: int, pool: int, router_hosts: tuple[str, ...] | Non
         ca.save(out / CA_DIR)
     written = []
     for dirname, common_name, server_hosts in wanted:
-        if keep and _still_valid(out / dirname, ca, server_hosts):
+        if keep and _reissue_reason(out / dirname, common_name, ca.cert, server_hosts) is None:
             continue
         cert, key = ca.issue(common_name, days, server_hosts)
         _save_identity(out, dirname, ca, cert, key)
@@ -327,10 +338,13 @@ def _kept_authority(out: Path, wanted: list[tuple[str, str, tuple[str, ...]]]) \
             f" without the CA that signed them, and {ca_dir / CA_FILE} is missing or unreadable:"
             f" restore {ca_dir}/, or pass --force instead of --keep to replace every key (a new"
             " CA; every role then needs its new directory)")
-    ca = Authority(cert, None)
-    stale = [d for d, _, server_hosts in wanted if not _still_valid(out / d, ca, server_hosts)]
+    _check_authority(out, ca_dir / CA_FILE, "--keep cannot issue under it: pass --force "
+                     "instead of --keep to replace every key (a new CA; every role then needs "
+                     "its new directory)")
+    stale = [d for d, common_name, server_hosts in wanted
+             if _reissue_reason(out / d, common_name, cert, server_hosts) is not None]
     if not stale:
-        return ca  # nothing to sign: the CA's key is not needed (it may be kept elsewhere)
+        return Authority(cert, None)  # nothing to sign: its key is not needed (may be elsewhere)
     what = f"{', '.join(stale[:4])}{', ...' if len(stale) > 4 else ''}"
     try:
         key = serialization.load_pem_private_key((ca_dir / CA_KEY).read_bytes(), None)
@@ -347,22 +361,78 @@ def _kept_authority(out: Path, wanted: list[tuple[str, str, tuple[str, ...]]]) \
     return Authority(cert, key)
 
 
-def _still_valid(where: Path, ca: Authority, hosts: tuple[str, ...]) -> bool:
-    """Whether the identity in ``where`` is complete, signed by ``ca`` and trusts it, and (the
-    router's) is for exactly ``hosts``."""
-    if not _complete(where):
-        return False
-    cert = _load_cert(where / CERT_FILE)
-    if cert is None or _load_cert(where / CA_FILE) != ca.cert:
-        return False
+def _check_authority(out: Path, ca_path: Path, remedy: str) -> None:
+    """Raise ValueError unless the CA certificate ``ca_path`` is PEM and valid now (else
+    saying ``remedy``), and ``out``'s CA key, where it is here, is its owner's only (a CA
+    key others could read may have leaked: whoever holds it can issue any certificate)."""
     try:
-        cert.verify_directly_issued_by(ca.cert)
-    except Exception:  # InvalidSignature, ValueError, TypeError: not this CA's
-        return False
-    if hosts:
-        names = _server_names(cert) or []
-        return set(names) == {_general_name(h) for h in hosts}
-    return True
+        check_valid_now(load_certificate(ca_path), ca_path)
+    except ValueError as err:
+        raise ValueError(f"{err}: {remedy}") from None
+    ca_key = out / CA_DIR / CA_KEY
+    problem = _key_mode_problem(ca_key) if ca_key.is_file() else None
+    if problem is not None:
+        raise ValueError(f"{problem}: chmod 600 {ca_key}, or, if anyone else may have read "
+                         f"it, replace every key with `swarmrt keys --out {out} ... --force`")
+
+
+def identity_problem(where: Path, common_name: str, ca_cert) -> str | None:
+    """What keeps ``where`` from holding the identity ``common_name`` issued by the CA
+    ``ca_cert``, in one line naming the file, or None: its three files there, both
+    certificates PEM and valid now, ``ca.pem`` that CA's and the certificate signed by it
+    and issued to ``common_name``, the key the certificate's own and its owner's only (mode
+    0600). What ``swarmrt up --keys`` checks before a run and ``--keep`` re-issues."""
+    try:
+        files = TlsFiles.from_dir(where)
+        files.check()
+        issued = files.common_name()
+    except (OSError, ValueError) as err:  # FileNotFoundError: a file is missing
+        return str(err)
+    if load_certificate(files.ca) != ca_cert:
+        return f"{files.ca}: not the certificate of this keys directory's CA"
+    if issued != common_name:
+        return f"{files.cert}: issued to {issued!r}, not to {common_name!r}"
+    return _key_mode_problem(files.key)
+
+
+def _key_mode_problem(path: Path) -> str | None:
+    mode = stat.S_IMODE(path.stat().st_mode)
+    if mode & 0o077:
+        return f"{path}: mode {mode:04o}, open to group or others (a key is 0600)"
+    return None
+
+
+def _reissue_reason(where: Path, common_name: str, ca_cert, hosts: tuple[str, ...]) \
+        -> str | None:
+    """Why ``--keep`` must re-issue the identity in ``where`` (:func:`identity_problem`; the
+    router's: not for exactly ``hosts``), or None when it holds."""
+    problem = identity_problem(where, common_name, ca_cert)
+    if problem is not None or not hosts:
+        return problem
+    names = _server_names(load_certificate(where / CERT_FILE)) or []
+    if set(names) != {_general_name(h) for h in hosts}:
+        return f"{where / CERT_FILE}: for other hosts than {', '.join(hosts)}"
+    return None
+
+
+def _refuse_what_is_in_the_way(out: Path, dirnames: list[str]) -> None:
+    """Raise ValueError naming the first path an issue would make a directory of or write a
+    file at that is something else, before anything is removed or written (a late failure
+    would leave a new CA and no roster)."""
+    first = next((p for p in (out, *out.parents) if p.exists() or p.is_symlink()), None)
+    if first is not None and not first.is_dir():
+        raise ValueError(f"{first} is not a directory: --out names the keys directory")
+    dirs = [out / CA_DIR] + [out / d for d in dirnames]
+    files = [out / ROSTER, out / CA_DIR / CA_FILE, out / CA_DIR / CA_KEY]
+    files += [out / d / name for d in dirnames for name in (CA_FILE, CERT_FILE, KEY_FILE)]
+    for where in dirs:
+        if (where.exists() or where.is_symlink()) and not where.is_dir():
+            raise ValueError(f"{where} is not a directory, and `swarmrt keys` writes "
+                             "certificates in it: move it away, or choose another --out")
+    for path in files:
+        if path.is_dir():
+            raise ValueError(f"{path} is a directory, where `swarmrt keys` writes a file: "
+                             "move it away, or choose another --out")
 
 
 def _complete(where: Path) -> bool:
@@ -378,19 +448,49 @@ def _remove_issued(out: Path) -> None:
 
 
 def check(out: Path, robots: int, pool: int) -> None:
-    """Raise FileNotFoundError unless ``out`` holds a certificate for every role of the run
-    (and the router), naming what is missing and how to add it."""
+    """Before a ``swarmrt up --keys`` run: raise FileNotFoundError unless ``out`` holds the
+    certificate of every role of the run (and the router's), and ValueError, in one line
+    naming the file, for one that would fail the run minutes later: not PEM, expired, not
+    signed by the directory's CA, issued to another role, a key not its certificate's or
+    open to others (:func:`identity_problem`), a router certificate not for
+    :data:`UP_ROUTER_HOST`. Each says how to mend it."""
     out = Path(out)
+    again = f"`swarmrt keys --out {out} --robots {robots} --pool {pool} --keep`"
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"keys directory {out} is not a directory: name the directory "
+                         f"`swarmrt keys --out` wrote")
     if not out.is_dir():
         raise FileNotFoundError(f"keys directory {out} does not exist: create it with "
                                 f"`swarmrt keys --out {out} --robots {robots} --pool {pool}`")
-    names = [ROUTER] + [who.dirname for who in roster(robots, pool)]
-    missing = [n for n in names if not _complete(out / n)]
+    wanted = [(ROUTER, ROUTER)] + [(who.dirname, who.name) for who in roster(robots, pool)]
+    missing = [d for d, _ in wanted if not _complete(out / d)]
     if missing:
         raise FileNotFoundError(
             f"{out} has no certificate for {', '.join(missing[:6])}"
-            f"{', ...' if len(missing) > 6 else ''}: add them with `swarmrt keys --out {out} "
-            f"--robots {robots} --pool {pool} --keep`")
+            f"{', ...' if len(missing) > 6 else ''}: add them with {again}")
+    ca_path = out / CA_DIR / CA_FILE
+    if not ca_path.exists():  # ca/ kept elsewhere: the router trusts its own copy
+        ca_path = out / ROUTER / CA_FILE
+    _check_authority(out, ca_path, f"restore it, or replace every key (a new CA) with "
+                     f"`swarmrt keys --out {out} --robots {robots} --pool {pool} --force`")
+    ca_cert = load_certificate(ca_path)
+    problems = [p for d, name in wanted if (p := identity_problem(out / d, name, ca_cert))]
+    if problems:
+        more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+        raise ValueError(f"{problems[0]}{more}: re-issue with {again}")
+    _check_up_router_host(out, again)
+
+
+def _check_up_router_host(out: Path, again: str) -> None:
+    """ValueError unless the router's certificate is for the address ``swarmrt up`` dials
+    (a client refuses a router whose certificate is for other names)."""
+    cert_path = out / ROUTER / CERT_FILE
+    names = _server_names(load_certificate(cert_path)) or []
+    if _general_name(UP_ROUTER_HOST) not in names:
+        found = ", ".join(str(n.value) for n in names) or "no host"
+        raise ValueError(f"{cert_path}: for {found}, not {UP_ROUTER_HOST}, the address "
+                         f"`swarmrt up` dials: re-issue it with {again} --router-host "
+                         f"{UP_ROUTER_HOST} (and a --router-host for each host it keeps)")
 
 
 def tls_of(out: Path, who: Identity | str) -> TlsFiles:

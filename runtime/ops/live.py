@@ -115,12 +115,29 @@ def _run_json(path: Path, directory: Path) -> dict[str, Any]:
         value = info.get(name)
         if isinstance(value, bool) or not isinstance(value, types):
             raise bad(f"{name} is {value!r}")
+    why = _address_problem(info["endpoint"], info["run_id"])
+    if why is not None:
+        raise bad(why)
     ended, pid = info.get("ended_at"), info.get("launcher_pid")
     if ended is not None and not 0 <= ended < 2**33:  # a time of this era, in seconds
         raise bad(f"ended_at is {ended!r}")
     if pid is not None and not 0 < pid < 2**31:
         raise bad(f"launcher_pid is {pid!r}")
     return info
+
+
+def _address_problem(endpoint: str, run_id: str) -> str | None:
+    """What is wrong with a run.json's endpoint or run id, or None (found here, it names
+    run.json; found when the session opens, it reads as if the command's options were)."""
+    from swarmrt.runtime.bus.keys import Keys
+    from swarmrt.runtime.bus.transport import zenoh_config
+
+    try:
+        zenoh_config("client", connect=[endpoint])  # the one rule of what an endpoint is
+        Keys(run_id)
+    except ValueError as err:
+        return str(err)
+    return None
 
 
 def _compose(project: str, run_id: str | None, tls: Path | None) -> RunAddress:
@@ -151,6 +168,8 @@ def session(address: RunAddress, timeout: float = CONNECT_TIMEOUT) -> Iterator:
     from swarmrt.runtime.bus.transport import ZenohBus
 
     tls = TlsFiles.from_dir(address.tls) if address.tls is not None else None
+    if tls is not None:
+        tls.check()  # a damaged certificate is the file's fault (ValueError), not the run's
     try:
         bus = ZenohBus(address.endpoint, connect_timeout=timeout, tls=tls)
     except ConnectionError as err:
