@@ -146,6 +146,20 @@ def test_key_matches_agrees_with_a_reference_matcher(pat: list[str], key: list[s
     assert key_matches("/".join(pat), "/".join(key)) == _reference_match(pat, key)
 
 
+@settings(max_examples=300, deadline=None)
+@given(st.lists(_chunk | st.sampled_from(["*", "**"]), min_size=1, max_size=5),
+       st.lists(_chunk, min_size=1, max_size=5))
+def test_key_matches_is_zenohs_own_matching(pat: list[str], key: list[str]) -> None:
+    """The impairment rules, the memory bus and the access-control checks match keys without
+    a zenoh import (mode fast has none); what they decide must be what the router decides:
+    Zenoh's own inclusion of a concrete key by an expression."""
+    import zenoh
+
+    expr = zenoh.KeyExpr.autocanonize("/".join(pat))  # e.g. **/* -> */**, same meaning
+    assert key_matches("/".join(pat), "/".join(key)) == \
+        expr.includes(zenoh.KeyExpr("/".join(key)))
+
+
 def test_partial_wildcards_are_rejected() -> None:
     with pytest.raises(BadKey, match="partial wildcard"):
         key_matches("a/b*", "a/bc")
