@@ -23,6 +23,7 @@ the key.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import tomllib
 from dataclasses import dataclass, field, fields, replace
@@ -304,6 +305,23 @@ def _impairment(rules: Any, robots: int) -> tuple[dict, ...]:
     return tuple(dict(r) for r in rules)
 
 
+def read_json(path: str | Path, what: str) -> dict[str, Any]:
+    """A JSON object file as data; ConfigError (naming ``what`` and the file) otherwise."""
+    p = Path(path)
+    try:
+        data = json.loads(p.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{what} {p} does not exist") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise ConfigError(f"{what} {p} cannot be read: {err}") from None
+    except ValueError as err:
+        raise ConfigError(f"{what} {p} is not valid JSON: {err}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{what} {p}: a run config is an object of sections, got "
+                          f"{type(data).__name__}")
+    return data
+
+
 def read_toml(path: str | Path, what: str, error: type[ValueError] = ConfigError
               ) -> dict[str, Any]:
     """A TOML file as data; ``error`` (naming ``what`` and the file) if it cannot be read."""
@@ -320,8 +338,12 @@ def read_toml(path: str | Path, what: str, error: type[ValueError] = ConfigError
 
 def load(path: str | Path | None = None, overrides: dict[str, dict[str, Any]] | None = None
          ) -> RunConfig:
-    """Load a TOML config file (or the defaults) and apply command-line overrides."""
-    data: dict[str, Any] = {} if path is None else read_toml(path, "config file")
+    """Load a TOML config file, or a run's config.json or replay.json (the run config it
+    wrote: ``--config results/b/config.json`` runs it again), or the defaults; apply
+    command-line overrides."""
+    data: dict[str, Any] = {} if path is None else \
+        read_json(path, "config file") if Path(path).suffix == ".json" else \
+        read_toml(path, "config file")
     try:
         for section, values in (overrides or {}).items():
             if not isinstance(data.setdefault(section, {}), dict):

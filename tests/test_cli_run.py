@@ -271,3 +271,23 @@ def test_a_bad_telemetry_url_is_refused_before_an_earlier_runs_outputs_go(tmp_pa
                  "--rerun", "connect", "--url", url]) == 2
     assert says in capsys.readouterr().err
     assert sorted(p.name for p in out.iterdir()) == before
+
+
+def test_a_runs_config_json_runs_it_again(tmp_path, capsys):
+    """README: ``swarmrt run --config results/latest/config.json`` is the same run again."""
+    first, again = tmp_path / "first", tmp_path / "again"
+    assert main(["run", "--method", "B", "--env", "C", "--robots", "6", "--steps", "60",
+                 "--seed", "4", "--out", str(first), "--rerun", "off", "-q"]) == 0
+    assert main(["run", "--config", str(first / "config.json"), "--out", str(again),
+                 "--rerun", "off", "-q"]) == 0
+    assert (again / "coverage.csv").read_text() == (first / "coverage.csv").read_text()
+    assert (again / "events.csv").read_text() == (first / "events.csv").read_text()
+    bad = tmp_path / "bad.json"
+    for text, message in (("[1]", "an object of sections, got list"),
+                          ("{", "is not valid JSON"),
+                          ('{"run": {"robots": 0}}', "robots")):
+        bad.write_text(text)
+        capsys.readouterr()
+        assert main(["run", "--config", str(bad), "--out", str(tmp_path / "x")]) == 2
+        err = capsys.readouterr().err
+        assert message in err and str(bad) in err and "Traceback" not in err

@@ -372,6 +372,10 @@ def test_same_trajectory_as_inproc(pair, name):
     result = run.result()
     assert result["mode"] == "distributed" and not result["partial"]
     assert result["steps"] == run.cfg["run"]["steps"] == ref[name]["steps"]
+    # no live fault: config.json is what reproduces it (no replay.json), in every mode
+    assert (result["replay"], result["reproducible"]) == ("config.json", True)
+    assert (ref[name]["replay"], ref[name]["reproducible"]) == ("config.json", True)
+    assert not (run.out / "replay.json").exists()
     assert (run.out / "coverage.csv").read_text() == \
         (base / f"{name}-inproc" / "coverage.csv").read_text()
     assert (run.out / "events.csv").read_text() == \

@@ -198,6 +198,11 @@ RUN_BY: dict[str, str] = {
         "tests/test_secure_run.py::test_the_secure_run_completes_and_is_the_clean_run",
     "swarmrt up --secure": "tests/test_secure_run.py::test_the_secure_run_completes_and_is_the_clean_run",
     "swarmrt keys --out keys --robots 20 --pool 5": f"{_HERE}::test_up_with_keys_issued_beforehand",
+    "swarmrt up --keys DIR": f"{_HERE}::test_up_with_keys_issued_beforehand",
+    "swarmrt run --config results/latest/config.json":
+        "tests/test_cli_run.py::test_a_runs_config_json_runs_it_again",
+    "swarmrt run --mode fast --config results/b/replay.json":
+        "tests/test_live_faults.py::test_loss_acts_from_the_announced_step_in_every_process",
     "swarmrt keys --out DIR --robots N --pool K": "tests/test_security.py::test_the_keys_command",
     "swarmrt keys": "tests/test_security.py::test_the_keys_command",
     "swarmrt keys --force": "tests/test_security.py::test_keys_are_refused_over_keys_unless_forced_and_kept_with_keep",

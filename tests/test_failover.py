@@ -113,6 +113,15 @@ def launcher_reports(run: Run) -> dict[str, int]:
             re.findall(r"swarmrt: (\S+) exited with code (-?\d+)", run.stderr.read_text())}
 
 
+def assert_agent_failed(result: dict, what: str, role: str, at: int) -> None:
+    """result.json says the run is degraded by ``role``'s death, from near step ``at``, and
+    that no config reproduces it."""
+    issues = [i for i in result["lockstep_issues"] if i["kind"] == "failed"]
+    assert [(i["what"], i["roles"]) for i in issues] == [(what, [role])], result
+    assert at <= issues[0]["step"] <= at + DETECT_STEPS and not issues[0]["expected"]
+    assert result["lockstep"] == "degraded" and result["reproducible"] is False
+
+
 def test_killed_robot_is_marked_failed_and_the_swarm_goes_on(start):
     run = start(small_config(steps=200))
     run.connect()
@@ -154,6 +163,8 @@ def test_killed_swarm_agent_is_replaced_by_a_standby_within_a_few_steps(start):
     assert served and int(served.group(1)) <= int(failover[0]["step"]) + 2
     result = run.result()
     assert result["steps"] == 200 and result["failed_robots"] == []
+    # its successor starts without the swarm's memory: the run is not the seed's any more
+    assert_agent_failed(result, "done", "swarm-agent/0", at)
     cells = explored(run)
     assert cells[-1] > cells[int(failover[0]["step"])]
     assert launcher_reports(run) == {"swarm-agent-0": -9}
@@ -177,6 +188,7 @@ def test_killed_system_agent_swarms_go_on_without_plans(start):
     assert cells[-1] > cells[last_plan + 5], "exploration stopped with the plans"
     result = run.result()
     assert result["steps"] == 200 and result["final_swarms"] == 1
+    assert_agent_failed(result, "plan", "system-agent", at)
     assert launcher_reports(run) == {"system-agent": -9}
     assert "timed out" not in run.log("sim")
     no_tracebacks(run.logs())

@@ -37,6 +37,7 @@ from test_distributed import Run, rows, run_inproc, small_config
 
 from swarmrt.runtime.bus import codec, fields
 from swarmrt.runtime.cli import main
+from swarmrt.runtime.config import from_dict
 
 pytestmark = pytest.mark.slow
 
@@ -74,11 +75,16 @@ def reference(run: Run, rules: list[dict[str, Any]], out: Path, steps: int | Non
     return run_inproc(cfg, out)
 
 
-def same_run(run: Run, ref_out: Path, ref: dict) -> None:
+def same_run(run: Run, ref_out: Path, ref: dict, rules: list[dict[str, Any]]) -> None:
     """The live run is the reference run: coverage, events (but the faults, which only the
-    live run records) and the radio accounting."""
+    live run records) and the radio accounting; and the replay.json it wrote is the
+    reference's config, so ``swarmrt run --mode fast --config replay.json`` reproduces it."""
     result = run.result()
     assert result["lockstep"] == "exact", result
+    assert result["replay"] == "replay.json" and result["reproducible"] is True, result
+    replay = json.loads((run.out / "replay.json").read_text())
+    config = json.loads((run.out / "config.json").read_text())
+    assert from_dict(replay).to_dict() == from_dict({**config, "impairment": rules}).to_dict()
     assert (run.out / "coverage.csv").read_text() == (ref_out / "coverage.csv").read_text()
     events = [e for e in rows(run.out / "events.csv") if e["kind"] != "fault"]
     assert events == rows(ref_out / "events.csv")
@@ -130,7 +136,13 @@ def test_loss_drops_its_fraction_of_the_copies_from_the_announced_step(lossy):
 def test_loss_acts_from_the_announced_step_in_every_process(lossy):
     run, answer, base = lossy
     ref = reference(run, answer["rules"], base / "ref")
-    same_run(run, base / "ref", ref)
+    same_run(run, base / "ref", ref, answer["rules"])
+    # README: swarmrt run --mode fast --config results/b/replay.json
+    code, _, err = cli("run", "--mode", "fast", "--config", str(run.out / "replay.json"),
+                       "--out", str(base / "replayed"), "--rerun", "off", "--quiet")
+    assert code == 0, err
+    assert (base / "replayed" / "coverage.csv").read_text() == \
+        (run.out / "coverage.csv").read_text()
 
 
 # -- delay, partition, show, heal ------------------------------------------------------------------
@@ -249,4 +261,4 @@ def test_show_lists_the_live_rules_and_heal_ends_them(shaped):
 def test_delay_and_partition_act_from_the_announced_steps_in_every_process(shaped):
     run, _, got, base = shaped
     ref = reference(run, got["heal"]["rules"], base / "ref")
-    same_run(run, base / "ref", ref)
+    same_run(run, base / "ref", ref, got["heal"]["rules"])

@@ -150,7 +150,8 @@ def run_local(cfg: RunConfig, out_dir: Path, rerun: str | None = None,
                                           f"in {out_dir}/)") from None
             rec = _partial_record(runner, cfg.run.mode)
         rec.extra.update(wall_seconds=round(time.perf_counter() - started, 3),
-                         telemetry=telemetry, partial=interrupted is not None)
+                         telemetry=telemetry, partial=interrupted is not None,
+                         replay="config.json", reproducible=True)  # one process: no timing
         result = write_run(out_dir, grid, runner.world.explored_mask(0), rec, cfg.to_dict())
     if interrupted is not None:
         raise Interrupted(signum, f"partial result ({result['steps']} of {cfg.run.steps} "

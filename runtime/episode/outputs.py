@@ -21,7 +21,7 @@ from swarmrt.runtime.files import atomic_path, write_atomic
 from swarmrt.sim.maps import GridMap
 
 OUTPUT_FILES = ("result.json", "coverage.csv", "events.csv", "final_map.png", "config.json",
-                "run.rrd", "telemetry.json")
+                "run.rrd", "telemetry.json", "replay.json")
 """The files a run writes into its output dir (the distributed launcher adds run.json and
 logs/): what :func:`clear_outputs` removes before a new run."""
 

@@ -22,6 +22,7 @@ shows, with the roles it waits for and for how long, and no state is shared with
 
 from __future__ import annotations
 
+import json
 import logging
 import signal
 import time
@@ -38,6 +39,7 @@ from swarmrt.runtime.bus.keys import LINK_CLASSES, BadKey, key_role
 from swarmrt.runtime.bus.node import Message, Node, stamp_problem
 from swarmrt.runtime.episode.inproc import obs_message
 from swarmrt.runtime.episode.record import EpisodeRecord
+from swarmrt.runtime.files import write_atomic
 from swarmrt.runtime.progress import Progress
 from swarmrt.runtime.roles.checks import content_check, role_token
 from swarmrt.runtime.roles.operator_desk import OperatorDesk
@@ -172,6 +174,8 @@ class Simulator:
             (self.agents_alive.add if alive else self.agents_alive.discard)(role)
         elif role == "system-agent":
             self.system_alive = alive
+        if not alive and kind in ("swarm-agent", "system-agent"):
+            self._agent_gone(role, number)
         k = self.node.keys
         owned = {"system-agent": k.plan()}.get(role) or (
             k.done(role) if kind == "swarm-agent" else
@@ -180,6 +184,18 @@ class Simulator:
             # forget what it sent: a process restarted in its place is waited for once
             # it has kept a step (see _collect)
             self.node.mail.store.pop(owned, None)
+
+    def _agent_gone(self, role: str, number: int | None) -> None:
+        """An agent's process went mid-episode: the system agent (no plans until one is back),
+        or a swarm agent serving a swarm (its successor starts without the swarm's memory).
+        Either way the trajectory is no longer the seed's: a ``failed`` issue. A standby
+        agent, or one gone before step 0 or after the end, changes nothing."""
+        if self.clock_step < 0 or self.ended or self.stopping:
+            return
+        serving = {int(e.get("agent", 0)) for e in self.plan["swarms"]}
+        if role == "system-agent" or number in serving:
+            self._issue(self.clock_step, "failed", "plan" if number is None else "done",
+                        [role])
 
     def _role_problem(self, key: str, msg: Message, family: str,
                       roles: set[str]) -> str | None:
@@ -617,7 +633,8 @@ class Simulator:
 
     def _issue(self, step: int, kind: str, what: str, roles: list[str]) -> None:
         """Record what kept step ``step`` from being exact: ``late`` (the sim stopped waiting),
-        ``lost`` (a role waited for a copy in vain) or ``failed`` (a robot's process died)."""
+        ``lost`` (a role waited for a copy in vain) or ``failed`` (a robot's process died, or
+        an agent's that the run needed: :meth:`_agent_gone`)."""
         if len(self.issues) < MAX_ISSUES:
             self.issues.append({"step": step, "kind": kind, "what": what, "roles": roles})
 
@@ -638,6 +655,23 @@ class Simulator:
                 "lockstep_issues": issues[:MAX_ISSUES],
                 "lockstep_unexpected": len(degraded)}
 
+    def _replay(self, verdict: dict[str, Any]) -> dict[str, Any]:
+        """How to reproduce this run (result.json's ``replay`` and ``reproducible``).
+
+        ``replay`` is the run config whose in-process run is this one, step for step:
+        config.json, or, when live faults were sent (``swarmrt fault``), replay.json, written
+        here: config.json with every rule the run had (its own and the live ones, from the
+        steps they took effect, healed ones cut) as its ``[[impairment]]``. ``reproducible``
+        is false when no config can give this trajectory: a lockstep issue, even an
+        expected one (a message late or lost, a process gone), made the run depend on
+        timing."""
+        replay = "config.json"
+        if self.desk.faults:
+            replay = REPLAY
+            config = {**self.cfg.to_dict(), "impairment": self.node.model.describe()}
+            write_atomic(self.out_dir / REPLAY, json.dumps(config, indent=2) + "\n")
+        return {"replay": replay, "reproducible": not verdict["lockstep_issues"]}
+
     def _write(self, partial: bool) -> dict[str, Any]:
         rec = self.record
         rec.collisions = int(self.world.collisions[0].sum())
@@ -648,9 +682,10 @@ class Simulator:
         for role, stats in sorted(self.role_stats.items()):
             links.merge(stats["links"])
             rejected[role] = stats["rejected"].get(role, {})
+        verdict = self.lockstep()
         rec.extra.update({
             "links": links.as_dict(), "rejected": rejected, "partial": partial,
-            "failed_robots": sorted(self.ids.failed), **self.lockstep(),
+            "failed_robots": sorted(self.ids.failed), **verdict, **self._replay(verdict),
             "wall_seconds": round(time.perf_counter() - self.started, 3),
             "started_at": round(self.started_at, 3),
             "steps_per_second": round(rec.steps / max(time.perf_counter() - self.started,
@@ -662,6 +697,10 @@ class Simulator:
 
         return write_run(self.out_dir, self.grid, self.world.explored_mask(0), rec,
                          self.cfg.to_dict(), figure=not partial)
+
+
+REPLAY = "replay.json"
+"""The run config that reproduces a distributed run with live faults (:meth:`Simulator._replay`)."""
 
 
 def counters_problem(msg: Message) -> str | None:
