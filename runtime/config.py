@@ -305,19 +305,26 @@ def _impairment(rules: Any, robots: int) -> tuple[dict, ...]:
     return tuple(dict(r) for r in rules)
 
 
-def read_json(path: str | Path, what: str) -> dict[str, Any]:
-    """A JSON object file as data; ConfigError (naming ``what`` and the file) otherwise."""
+def _read_text(path: str | Path, what: str, error: type[ValueError]) -> str:
+    """A config file's text; ``error`` naming ``what`` and the file if it cannot be read."""
     p = Path(path)
     try:
-        data = json.loads(p.read_text())
+        return p.read_text()
     except FileNotFoundError:
-        raise ConfigError(f"{what} {p} does not exist") from None
+        raise error(f"{what} {p} does not exist") from None
     except (OSError, UnicodeDecodeError) as err:
-        raise ConfigError(f"{what} {p} cannot be read: {err}") from None
+        raise error(f"{what} {p} cannot be read: {err}") from None
+
+
+def read_json(path: str | Path, what: str) -> dict[str, Any]:
+    """A JSON object file as data; ConfigError (naming ``what`` and the file) otherwise."""
+    text = _read_text(path, what, ConfigError)
+    try:
+        data = json.loads(text)
     except ValueError as err:
-        raise ConfigError(f"{what} {p} is not valid JSON: {err}") from None
+        raise ConfigError(f"{what} {path} is not valid JSON: {err}") from None
     if not isinstance(data, dict):
-        raise ConfigError(f"{what} {p}: a run config is an object of sections, got "
+        raise ConfigError(f"{what} {path}: a run config is an object of sections, got "
                           f"{type(data).__name__}")
     return data
 
@@ -325,15 +332,11 @@ def read_json(path: str | Path, what: str) -> dict[str, Any]:
 def read_toml(path: str | Path, what: str, error: type[ValueError] = ConfigError
               ) -> dict[str, Any]:
     """A TOML file as data; ``error`` (naming ``what`` and the file) if it cannot be read."""
-    p = Path(path)
+    text = _read_text(path, what, error)
     try:
-        return tomllib.loads(p.read_text())
-    except FileNotFoundError:
-        raise error(f"{what} {p} does not exist") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise error(f"{what} {p} cannot be read: {err}") from None
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
-        raise error(f"{what} {p} is not valid TOML: {err}") from None
+        raise error(f"{what} {path} is not valid TOML: {err}") from None
 
 
 def load(path: str | Path | None = None, overrides: dict[str, dict[str, Any]] | None = None

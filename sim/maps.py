@@ -407,6 +407,13 @@ def generate_cave(
     return GridMap(probe.name, ~probe.explorable, resolution, start)
 
 
+def names_map_file(spec: str) -> bool:
+    """Whether an environment value names a map file, not a map the code makes (``A``, ``B``,
+    ``C``, ``cave:SEED``): the one grammar :func:`resolve_env` reads."""
+    text = str(spec).strip()
+    return not (text.upper() in BUILTIN_NAMES or text.lower().startswith("cave:"))
+
+
 def resolve_env(spec: str) -> GridMap:
     """The map named by a config or command-line value.
 

@@ -13,6 +13,7 @@ import numpy as np
 from swarmrt.runtime.config import ConfigError, RunConfig
 from swarmrt.runtime.episode.outputs import write_run
 from swarmrt.runtime.episode.record import EpisodeRecord
+from swarmrt.runtime.interrupt import Interrupted, stop_signals
 from swarmrt.runtime.progress import Progress
 from swarmrt.sim.maps import GridMap, resolve_env
 from swarmrt.sim.world import World
@@ -99,8 +100,6 @@ class StopAtStepBoundary:
 
     def step_done(self) -> None:
         """A step boundary: raise a held signal as :class:`Interrupted` here."""
-        from swarmrt.runtime.interrupt import Interrupted
-
         self.stepping = True
         if self.signal is not None:
             raise Interrupted(self.signal)
@@ -117,7 +116,6 @@ def run_local(cfg: RunConfig, out_dir: Path, rerun: str | None = None,
     ``"partial": true``, coverage.csv, events.csv, final_map.png), the telemetry is closed,
     and :class:`~swarmrt.runtime.interrupt.Interrupted` is raised (the command exits 128 +
     the signal)."""
-    from swarmrt.runtime.interrupt import Interrupted, stop_signals
     from swarmrt.runtime.telemetry.sink import open_sink
 
     grid = resolve_env(cfg.run.env)

@@ -64,10 +64,10 @@ from swarmrt.runtime.config import METHODS, ConfigError, RunConfig, from_dict, r
 from swarmrt.runtime.episode.record import EpisodeRecord
 from swarmrt.runtime.files import write_atomic
 from swarmrt.runtime.lab.checks import check_int, check_names, env_label
-from swarmrt.runtime.lab.manifest import record_entries, recorded_entries
+from swarmrt.runtime.lab.manifest import code_fingerprint, record_entries, recorded_entries
 from swarmrt.runtime.lab.stats import mann_whitney_u, quartiles
 from swarmrt.runtime.progress import Progress
-from swarmrt.sim.maps import BUILTIN_NAMES, MapError, parse_ros_yaml, resolve_env
+from swarmrt.sim.maps import MapError, names_map_file, parse_ros_yaml, resolve_env
 
 DEFAULT_SEED = 1000
 DEFAULT_BATCH = 20
@@ -238,16 +238,9 @@ def hashed_config(cfg: RunConfig) -> dict[str, Any]:
     data["run"] = {k: v for k, v in data["run"].items() if k != "seed"}
     if cfg.run.method == "C":
         data["policy_sha256"] = _policy_digest(cfg)
-    if not is_builtin_env(cfg.run.env):
+    if names_map_file(cfg.run.env):
         data["map_sha256"] = map_digest(cfg.run.env)
     return data
-
-
-def is_builtin_env(env: str) -> bool:
-    """Whether ``env`` is made by the code alone (``A``, ``B``, ``C``, ``cave:SEED``), not
-    read from a map file (whose content the config hash then has to include)."""
-    text = str(env).strip()
-    return text.upper() in BUILTIN_NAMES or text.lower().startswith("cave:")
 
 
 def map_digest(env: str) -> str:
@@ -315,11 +308,12 @@ def _check_manifest(out: Path, configs: dict[str, tuple[str, dict[str, Any]]]) -
     """Compare with OUT/experiment.json (the same code, the same config of every pair
     already there), then record the code and the union of the pairs."""
     path = out / "experiment.json"
-    old = recorded_entries(path, "pairs", ExperimentError)
+    code = code_fingerprint()  # hashes the source: once
+    old = recorded_entries(path, "pairs", code, ExperimentError)
     for pair, (h, data) in configs.items():
         if pair in old and old[pair]["hash"] != h:
             raise ExperimentError(_mismatch(out, pair, old[pair]["config"], data))
-    record_entries(path, "pairs", old, configs)
+    record_entries(path, "pairs", code, old, configs)
 
 
 # -- one worker task -----------------------------------------------------------------------

@@ -45,12 +45,14 @@ def other_code(out: Path, recorded: str | None, code: str) -> str:
             f"delete {out} to start over")
 
 
-def recorded_entries(path: Path, key: str, error: type[ConfigError]) -> dict[str, Any]:
+def recorded_entries(path: Path, key: str, code: str, error: type[ConfigError]
+                     ) -> dict[str, Any]:
     """The entries ``{label: {"hash": ..., "config": ...}}`` under ``key`` that the manifest
-    ``path`` records, when this code made them; {} for a new OUT. Raises ``error`` for a
-    file that is no manifest, for runs of other code, and for run files under OUT/runs with
-    no manifest beside them (nobody recorded which code made them)."""
-    out, code = path.parent, code_fingerprint()
+    ``path`` records, when the code of fingerprint ``code`` made them; {} for a new OUT.
+    Raises ``error`` for a file that is no manifest, for runs of other code, and for run
+    files under OUT/runs with no manifest beside them (nobody recorded which code made
+    them)."""
+    out = path.parent
     if not path.exists():
         if next((out / "runs").rglob("*.json"), None) is not None:
             raise error(other_code(out, None, code))
@@ -71,10 +73,10 @@ def recorded_entries(path: Path, key: str, error: type[ConfigError]) -> dict[str
     return entries
 
 
-def record_entries(path: Path, key: str, old: dict[str, Any],
+def record_entries(path: Path, key: str, code: str, old: dict[str, Any],
                    new: dict[str, tuple[str, dict[str, Any]]], **fields: Any) -> None:
-    """Write the manifest: this code, ``fields``, and the union of ``old`` and ``new``
-    (``{label: (hash, config)}``)."""
+    """Write the manifest: the code's fingerprint ``code``, ``fields``, and the union of
+    ``old`` and ``new`` (``{label: (hash, config)}``)."""
     entries = {**old, **{label: {"hash": h, "config": c} for label, (h, c) in new.items()}}
-    doc = {**fields, "code": code_fingerprint(), key: entries}
+    doc = {**fields, "code": code, key: entries}
     write_atomic(path, json.dumps(doc, indent=1, sort_keys=True) + "\n")

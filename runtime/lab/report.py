@@ -48,7 +48,7 @@ PAIRS = (("A", "B", "branch/merge"), ("B", "C", "the learned policy"))
 
 @dataclass
 class Results:
-    """Every readable run of a study, with the study's description."""
+    """Every readable run of a study (of its seeds and cells), with the study's description."""
 
     study: dict[str, Any]
     runs: list[dict[str, Any]]
@@ -62,18 +62,10 @@ class Results:
     def conditions(self, kind: str | None = None) -> list[dict[str, Any]]:
         return [c for c in self.study["conditions"] if kind is None or c["kind"] == kind]
 
-    def seeds(self) -> range | None:
-        """The study's seeds, ``seed .. seed + episodes - 1`` (None if it does not say)."""
-        s = self.study
-        return range(s["seed"], s["seed"] + s["episodes"]) if "seed" in s and \
-            "episodes" in s else None
-
     def select(self, condition: str, env: str, method: str) -> list[dict[str, Any]]:
-        """The runs of one cell with a seed of the study's range, in seed order."""
-        seeds = self.seeds()
+        """The runs of one cell, in seed order."""
         return sorted((r for r in self.runs if r["condition"] == condition and
-                       r["env"] == env and r["method"] == method and
-                       (seeds is None or r["seed"] in seeds)), key=lambda r: r["seed"])
+                       r["env"] == env and r["method"] == method), key=lambda r: r["seed"])
 
     def finals(self, condition: str, env: str, method: str) -> np.ndarray:
         return np.array([r["result"]["final_exploration_rate"]

@@ -76,7 +76,7 @@ from swarmrt.runtime.lab.experiment import (
     split_runs,
     step_batch,
 )
-from swarmrt.runtime.lab.manifest import record_entries, recorded_entries
+from swarmrt.runtime.lab.manifest import code_fingerprint, record_entries, recorded_entries
 from swarmrt.sim.maps import MapError, resolve_env
 
 REFERENCES = ("random", *BASELINES)
@@ -503,7 +503,8 @@ def _manifest(study: Study, hashes: dict[str, tuple[str, dict[str, Any]]]) -> No
     """Compare with OUT/study.json (the same code, the same config of every cell already
     there), then record the study and the union of the cells."""
     path = study.out / "study.json"
-    old = recorded_entries(path, "cells", StudyError)
+    code = code_fingerprint()  # hashes the source: once
+    old = recorded_entries(path, "cells", code, StudyError)
     for label, (h, config) in hashes.items():
         if label in old and old[label]["hash"] != h:
             what = ("another Method C policy (its file's content differs)"
@@ -514,7 +515,7 @@ def _manifest(study: Study, hashes: dict[str, tuple[str, dict[str, Any]]]) -> No
             raise StudyError(f"{study.out} already holds runs of {label} made with {what}. "
                              f"Use another --out directory, or delete {study.out} to start "
                              f"over")
-    record_entries(path, "cells", old, hashes, study=describe(study))
+    record_entries(path, "cells", code, old, hashes, study=describe(study))
 
 
 def describe(study: Study) -> dict[str, Any]:
