@@ -243,6 +243,18 @@ def test_a_bad_log_level_is_reported_and_the_role_runs(level: str, logged: bool)
     assert ("is not a level" in done.stderr) is logged, done.stderr
 
 
+def test_an_unexpected_error_in_a_role_is_logged_with_its_traceback() -> None:
+    """A role leaves with os._exit, which once swallowed the traceback of a bug (a KeyError
+    in the sim): the process ended with code 1 and an empty log."""
+    code = ("from swarmrt.runtime.roles.base import run_role; "
+            "run_role('probe', lambda: {}['no such key'])")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 1, done.stderr
+    assert "probe ERROR probe: failed on an unexpected error" in done.stderr, done.stderr
+    assert "Traceback" in done.stderr and "KeyError: 'no such key'" in done.stderr
+
+
 def test_the_telemetry_of_a_distributed_run_is_counted_in_its_result(tmp_path: Path,
                                                                       monkeypatch) -> None:
     """The telemetry process's counts reach result.json (they were only in its log, so a

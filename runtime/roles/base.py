@@ -119,7 +119,9 @@ def run_role(name: str, body) -> int:
 
     Zenoh's native threads can keep an interpreter from finishing its shutdown even after
     the session is closed; a role has flushed and closed everything it owns by then, so it
-    leaves with ``os._exit``.
+    leaves with ``os._exit``. That exit would also swallow the traceback of an error nobody
+    expected (a bug), so such an error is logged with its traceback first: the role's log
+    is where the launcher's "see <role>.log" points.
     """
     _setup_logging(name)
     code = 1
@@ -128,6 +130,13 @@ def run_role(name: str, body) -> int:
         code = int(body() or 0)
     except (ValueError, OSError, TimeoutError, SimGone) as err:
         log.error("%s: %s", name, err)
+    except KeyboardInterrupt:
+        log.error("%s: interrupted (SIGINT)", name)
+        code = 130
+    except SystemExit as exit_:
+        code = exit_.code if isinstance(exit_.code, int) else 1
+    except BaseException:
+        log.exception("%s: failed on an unexpected error", name)
     finally:
         if profiler is not None:
             _dump_profile(profiler, name)
