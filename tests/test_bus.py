@@ -345,3 +345,39 @@ def test_run_router_in_a_child_serves_clients_and_stops_on_sigterm() -> None:
         start = time.monotonic()
         assert router.close() == 0
     assert time.monotonic() - start < 3.0
+
+
+def test_a_handler_that_raises_is_counted_and_the_receive_path_goes_on(caplog) -> None:
+    """A handler's exception was logged at every message and counted nowhere, so a bug could
+    drop every message of a kind while result.json showed no rejection."""
+    from test_distributed import small_config
+
+    from swarmrt.runtime.bus.node import Node
+    from swarmrt.runtime.config import from_dict
+
+    cfg = from_dict(small_config(robots=2))
+    got: list[bytes] = []
+
+    def handler(key: str, payload: bytes) -> None:
+        if payload == b"bad":
+            raise KeyError("a bug")
+        got.append(payload)
+
+    with start_router() as router:
+        node = Node("telemetry", "t1", cfg, body=router.endpoint)
+        sender = ZenohBus(router.endpoint)
+        try:
+            key = node.keys.plan()
+            node.on(key, handler)
+            while not got:  # until the route is in place
+                sender.publish(key, b"good")
+                node.wait(lambda: bool(got), 0.2)
+            for payload in (b"bad", b"bad", b"good again"):
+                sender.publish(key, payload)
+            assert node.wait(lambda: got[-1] == b"good again", 60)
+        finally:
+            sender.close()
+            node.close(send_stats=False)
+    assert node.rejections.count("telemetry", "handler") == 2
+    tracebacks = [r for r in caplog.records if r.exc_info and "handler failed" in r.message]
+    assert len(tracebacks) == 1

@@ -23,7 +23,7 @@ MSGPACK_INTS = (-(2**63), 2**64 - 1)
 
 FIELD_KINDS = ("int", "float", "bool", "str", "list", "tuple", "map", "free")
 DECODE_KINDS = ("oversized", "malformed", "version", "type", "schema", "nonfinite", "range")
-RECEIVER_KINDS = ("stale", "future", "sender")
+RECEIVER_KINDS = ("stale", "future", "sender", "handler")
 KINDS = DECODE_KINDS + RECEIVER_KINDS
 
 

@@ -245,12 +245,20 @@ class Node:
                 handler, key, value = item
                 try:
                     handler(key, value)
-                except Exception:  # a handler's bug must not kill the receive path
-                    log.exception("%s: handler failed on %s", self.name, key)
+                except Exception as err:  # a handler's bug must not kill the receive path
+                    self._handler_failed(key, err)
             try:
                 item = get()
             except queue.Empty:
                 return True
+
+    def _handler_failed(self, key: str, err: Exception) -> None:
+        """Count a handler's failure as a ``handler`` rejection (result.json's ``rejected``);
+        the first one is logged with its traceback, the rest only counted."""
+        if self.rejections.count(self.name, "handler") == 0:
+            log.error("%s: a handler failed on %s", self.name, key, exc_info=err)
+        self.rejections.record(self.name, Rejected("handler", f"{type(err).__name__}: {err}"),
+                               key)
 
     def wait(self, predicate: Callable[[], bool], timeout: float) -> bool:
         """Handle arrivals until ``predicate()`` holds (True) or ``timeout`` seconds pass
