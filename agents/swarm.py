@@ -501,7 +501,9 @@ def swarm_step(swarms: SwarmBatch, reports: MemberReports, mem: SwarmMemory, lim
     with no sign of it (every report of the leg lost) the agent decides anew.
 
     ``th``, ``k_e``, ``k_c`` are swarm s's heading parameters (per swarm: Method C's swarm
-    policy sets them; A and B pass the config's ``lim.th``, ``lim.k_e``, ``lim.k_c``).
+    policy sets them; A and B pass the config's, ``vfh_defaults(cfg.swarm)``). The kernel reads
+    them only from here: ``lim.th``, ``lim.k_e`` and ``lim.k_c`` hold the same defaults for
+    callers of :func:`vfh_heading`, and changing them changes no swarm.
     """
     seeds, swarm_ids, leaders, slots, ptr, rows, toward_stamp, toward_angle, th, k_e, k_c = swarms
     _swarm_kernel(seeds, swarm_ids, leaders, slots, ptr, rows, toward_stamp, toward_angle,

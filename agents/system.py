@@ -117,7 +117,9 @@ class SwarmStats:
     openness: np.ndarray
     """Per mobility sector: the mean fuzzy membership mu of its VFH sectors (1 = open)."""
     back: float
-    """Bearing of the way the swarm came, leader frame (NaN: it has not moved yet)."""
+    """Bearing of the way the swarm came, leader frame; NaN until the leader has travelled
+    its trail taut (``_TAUT`` x ``trail_length`` from where the trail starts, as
+    ``SwarmDecision.back``), so no swarm branches before it has gone that far."""
 
 
 @dataclass
@@ -529,8 +531,9 @@ class SystemAgent:
         return keep, go
 
     def _split_group(self, s: Swarm, st: SwarmStats, go: list[int]) -> list[int] | None:
-        """The half of the followers nearest the sectors ``go`` (those in it first), if both
-        parts keep at least th_i robots (and two: a leader and a follower)."""
+        """Up to half the swarm (``len(members) // 2``, leader and unlocated members counted in
+        the size) from its located followers nearest the sectors ``go`` (those in it first),
+        if both parts keep at least th_i robots (and two: a leader and a follower)."""
         n = len(st.sector_scores)
         where = {int(m): int(sec) for m, sec in zip(st.members, st.sectors, strict=True)}
         followers = [m for m in s.members if m != s.leader and where.get(m, -1) >= 0]

@@ -73,13 +73,6 @@ def load() -> float:
 # -- a run --------------------------------------------------------------------------------------
 
 
-def robot_pids(run_id: str) -> list[int]:
-    out = subprocess.run(["ps", "-ww", "-eo", "pid=,args="], capture_output=True, text=True,
-                         check=True).stdout
-    return [int(line.split(None, 1)[0]) for line in out.splitlines()
-            if run_id in line and " robot " in line and "swarmrt.runtime.cli" in line]
-
-
 def vm_rss_mb(pid: int) -> float | None:
     try:
         status = Path(f"/proc/{pid}/status").read_text()

@@ -70,8 +70,6 @@ TAU = 2.0 * math.pi
 COORD = 1.0e4  # metres; any position or range beyond this is garbage
 MOTION = 1.0e3  # metres (drive) or radians (rotate) per step
 
-ODOM_KINDS = {0: "drive", 1: "rotate", 2: "idle"}
-
 
 def _step() -> Field:
     return Int("step", 0, MAX_STEP, "control step the message was produced in")

@@ -158,7 +158,9 @@ class Launcher:
     # -- the run --------------------------------------------------------------------------
 
     def run(self) -> dict[str, Any]:
-        """Run the episode; returns result.json's content."""
+        """Run the episode; returns result.json's content plus the launcher's own timings,
+        ``launcher_seconds`` and ``startup_seconds``, which are not written to the file
+        (they are this machine's, not the run's)."""
         from swarmrt.runtime.episode.outputs import (  # (matplotlib: not in the role processes)
             clear_outputs,
         )
