@@ -114,3 +114,16 @@ def test_reference_methods_run_in_mode_fast_only():
         from_dict({"run": {"method": "frontier", "mode": "inproc"}})
     assert isinstance(batched_runner(config("levy"), builtin_map("A"), [0]), BaselineRunner)
     assert isinstance(batched_runner(config("B"), builtin_map("A"), [0]), FastRunner)
+
+
+@pytest.mark.parametrize("method", ["levy", "frontier"])
+def test_batched_reference_worlds_equal_each_seed_run_alone(method: str):
+    """docs/experiments.md: a resumed experiment is bit-identical whatever the batching; the
+    reference methods run batched too, so each world must not depend on its neighbours."""
+    grid, seeds = builtin_map("B"), [3, 8, 13]
+    together = BaselineRunner(config(method), grid, seeds).run(200)
+    for seed, rec in zip(seeds, together, strict=True):
+        alone = BaselineRunner(config(method), grid, [seed]).run(200)[0]
+        assert rec.explored == alone.explored
+        assert np.array_equal(np.asarray(rec.positions), np.asarray(alone.positions))
+    assert len({tuple(r.explored) for r in together}) == len(seeds)

@@ -170,7 +170,10 @@ def repo_configs() -> list[Path]:
     found = [*ROOT.glob("experiments/**/*.toml"), *ROOT.glob("configs/**/*.toml"),
              *ROOT.glob("deploy/**/*.toml"), *ROOT.glob("runtime/**/*.toml"),
              *ROOT.glob("agents/**/*.toml"), *ROOT.glob("sim/**/*.toml")]
-    return sorted(p for p in set(found) if ".venv" not in p.parts)
+    # not under hidden folders: .venv, and deploy/.build (a base image's root file system
+    # while `deploy/build-images.sh` runs)
+    return sorted(p for p in set(found)
+                  if not any(part.startswith(".") for part in p.relative_to(ROOT).parts))
 
 
 @pytest.mark.parametrize("path", repo_configs(), ids=lambda p: str(p.relative_to(ROOT)))
