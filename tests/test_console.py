@@ -300,7 +300,7 @@ def test_a_command_with_a_bad_request_id_is_counted_not_answered(sim):
 def test_the_status_lockstep_is_the_verdict_result_json_gives_so_far(sim):
     assert sim.verdict() == (True, 0, -1) and sim.status()["exact"]
     sim._issue(5, "late", "cmd", ["robot/1"])
-    sim._issue(5, "late", "plan", ["system"])
+    sim._issue(5, "late", "plan", ["system-agent"])
     sim.desk.net_faults.append((8, "cut-radio"))  # injected on purpose: what goes late is expected
     sim._issue(9, "late", "cmd", ["robot/2"])
     sim.desk.net_faults.append((12, "heal-radio"))

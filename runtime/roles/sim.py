@@ -353,7 +353,8 @@ class Simulator:
                     heard, quiet_since = self._progress(), time.monotonic()
                 elif time.monotonic() - quiet_since > patience:
                     raise TimeoutError(f"not ready: no role joined or answered for "
-                                       f"{patience:.0f} s; missing {self._missing(rnd)}")
+                                       f"{patience:.0f} s; missing "
+                                       f"{[_process(r) for r in self._missing(rnd)]}")
             if self.stopping:
                 return
         log.info("every role answered %d probe rounds; step 0 begins", len(PROBE_ROUNDS))
@@ -572,7 +573,7 @@ class Simulator:
             self._issue(t, "late", "done", late_agents)
         if not mail.has(k.plan(), t) and self.system_alive:
             self.wait_lost.add("radio", "lost")
-            self._issue(t, "late", "plan", ["system"])
+            self._issue(t, "late", "plan", ["system-agent"])  # its process, as in "failed"
         log.warning("step %d: timed out after %.1f s waiting for robots %s, agents %s%s", t,
                     self.cfg.runtime.step_timeout, late, late_agents,
                     "" if mail.has(k.plan(), t) else ", the plan")
@@ -763,3 +764,10 @@ def run_sim(body: str, radio: str, run_id: str, config: Path, out_dir: Path,
     log.info("episode done: R = %.3f after %d steps", result["final_exploration_rate"],
              result["steps"])
     return 0
+
+
+def _process(role: str) -> str:
+    """The process of a role name: the system agent's node, ``system`` (its ``ctl`` keys and
+    radio endpoint), runs as ``system-agent`` (its token, log and status line); every other
+    role's process has the role's name."""
+    return "system-agent" if role == "system" else role
