@@ -499,14 +499,8 @@ class Simulator:
         mail.step = t
         mail.forget_before(t - 1)
 
-        def due(key: str) -> bool:
-            """Whether to wait for ``key`` stamped t: its publisher kept step t-1 (a role
-            that was late, or joined mid-run, is waited for again once it keeps a step)."""
-            return t == 0 or mail.has(key, t - 1)
-
         def agents_done() -> list[str]:
-            live = sorted(self.agents_alive)
-            return [a for a in live if not mail.has(k.done(a), t) and due(k.done(a))]
+            return [a for a in sorted(self.agents_alive) if self._awaits(k.done(a), t)]
 
         waiting = [(r, k.cmd(r)) for r in alive]  # robots whose cmd(t) may still come
 
@@ -514,9 +508,9 @@ class Simulator:
             nonlocal waiting
             if self.stopping:
                 return True
-            waiting = [(r, key) for r, key in waiting if not mail.has(key, t)
-                       and r in self.robot_alive and due(key)]
-            plan = mail.has(k.plan(), t) or not self.system_alive or not due(k.plan())
+            waiting = [(r, key) for r, key in waiting
+                       if r in self.robot_alive and self._awaits(key, t)]
+            plan = not (self.system_alive and self._awaits(k.plan(), t))
             return not waiting and plan and not agents_done()
 
         self.collecting = (t, alive, time.monotonic())
@@ -546,14 +540,21 @@ class Simulator:
         """The roles step t still waits for: each alive robot's cmd, the system agent's plan,
         every live pool agent's done, of those that kept step t-1 (a role that was late, or
         joined mid-run, is waited for again once it keeps a step)."""
-        k, mail = self.node.keys, self.node.mail
+        k = self.node.keys
 
         def awaited(key: str) -> bool:
-            return not mail.has(key, t) and (t == 0 or mail.has(key, t - 1))
+            return self._awaits(key, t)
 
         return ([f"robot/{r}" for r in alive if r in self.robot_alive and awaited(k.cmd(r))]
                 + (["system-agent"] if self.system_alive and awaited(k.plan()) else [])
                 + [a for a in sorted(self.agents_alive) if awaited(k.done(a))])
+
+    def _awaits(self, key: str, t: int) -> bool:
+        """Whether step t still waits for ``key``: its copy stamped t has not arrived and its
+        publisher kept step t-1 (a role that was late, or joined mid-run, is waited for again
+        once it keeps a step). The one rule of :meth:`_collect` and :meth:`_awaited`."""
+        mail = self.node.mail
+        return not mail.has(key, t) and (t == 0 or mail.has(key, t - 1))
 
     def _done_roles(self, t: int) -> set[str]:
         prefix = self.node.keys.done("x")[: -len("x")]
