@@ -122,6 +122,43 @@ def test_distributed_equals_inproc_step_for_step(tmp_path: Path) -> None:
     assert not result["partial"] and result["failed_robots"] == []
 
 
+def test_an_earlier_runs_outputs_and_run_json_are_gone_before_the_new_run_starts(
+        tmp_path: Path) -> None:
+    """`swarmrt up` into a used --out: from the moment the new config.json is written, no
+    observation of the folder shows the old result.json, coverage.csv or run.json (an
+    operator's `swarmrt fault --run` would reach a dead endpoint), and what is not an
+    output is left alone."""
+    out = tmp_path / "used"
+    out.mkdir()
+    stale_run = {"run_id": "stale-run", "endpoint": "tcp/127.0.0.1:9", "launcher_pid": 1}
+    (out / "run.json").write_text(json.dumps(stale_run))
+    (out / "result.json").write_text(json.dumps({"stale": True}))
+    (out / "coverage.csv").write_text("stale\n")
+    (out / "config.json").write_text("{}")
+    (out / "notes.txt").write_text("mine")
+    proc = _up(out, 5, args=[*SMALL[:4], "--robots", "4", "--rerun", "off"])
+    seen_new_config = False
+    while proc.poll() is None:
+        try:
+            seen_new_config = seen_new_config or (out / "config.json").read_text() != "{}"
+            if seen_new_config:
+                assert "stale" not in _text(out / "result.json")
+                assert _text(out / "coverage.csv") != "stale\n"
+                assert "stale-run" not in _text(out / "run.json")
+        except FileNotFoundError:
+            pass
+        time.sleep(0.01)
+    _finish(proc, out)
+    assert seen_new_config
+    assert json.loads((out / "result.json").read_text())["steps"] == 5
+    assert json.loads((out / "run.json").read_text())["run_id"] != "stale-run"
+    assert (out / "notes.txt").read_text() == "mine"
+
+
+def _text(path: Path) -> str:
+    return path.read_text() if path.exists() else ""
+
+
 def test_distributed_equals_inproc_under_loss_and_delay(tmp_path: Path) -> None:
     config = _config(tmp_path, "[[impairment]]\nloss = 0.3\n\n[[impairment]]\ndelay = 3\n")
     proc = _up(tmp_path / "dist", 160, config)
