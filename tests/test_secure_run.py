@@ -234,3 +234,31 @@ def test_plain_mode_says_it_is_plain(tmp_path):
         run.stop()
     assert "plain mode: any local process can join this run" in run.stderr.read_text()
     assert "plain mode: no TLS and no access control" in run.log("router")
+
+
+def test_in_plain_mode_the_same_forgeries_are_obeyed(tmp_path):
+    """The control of the secure run above: the same forgeries, sent by a client with no
+    certificate to a plain run, reach the roles and change the episode (README: in plain
+    mode "a plausible forgery ... is obeyed"), so the secure run's clean trajectory is the
+    access control's doing, not forgeries too poor to pass the content checks."""
+    cfg = small_config(steps=STEPS, robots=N)
+    run = Run(cfg, tmp_path / "plain")
+    try:
+        info = run.connect()
+        rogue = zenoh.open(zenoh_config("client", [info["endpoint"]]))
+        try:
+            now = run.wait_step(30)
+            for step in range(now + 1, now + 1 + FORGED_STEPS):
+                for key, payload in forgeries(run.keys, step):
+                    rogue.put(key, payload)
+                time.sleep(0.01)
+        finally:
+            rogue.close()
+        run.wait()
+    finally:
+        run.stop()
+    run_inproc(cfg, tmp_path / "inproc")
+    events = (run.out / "events.csv").read_text()
+    assert "forged" in events, events[-2000:]  # the forged plan's event was taken as the plan's
+    assert (run.out / "coverage.csv").read_text() != \
+        (tmp_path / "inproc" / "coverage.csv").read_text()
