@@ -27,6 +27,18 @@ HAS_VULKAN = any(Path("/usr/share/vulkan/icd.d").glob("*.json"))
 """A Vulkan driver for the headless Rerun viewer (``make test`` installs one as root)."""
 
 
+def require_vulkan() -> None:
+    """Skip a headless-render test without a Vulkan driver, or fail it when REQUIRE_VULKAN=1
+    (CI: ``make test`` installs the driver as root, so a skip there would hide that the
+    README's screenshot command went untested)."""
+    if HAS_VULKAN:
+        return
+    reason = "no Vulkan driver for the headless viewer: apt-get install -y mesa-vulkan-drivers"
+    if os.environ.get("REQUIRE_VULKAN") == "1":
+        pytest.fail(f"REQUIRE_VULKAN=1 but {reason}", pytrace=False)
+    pytest.skip(f"{reason} (set REQUIRE_VULKAN=1 to fail instead)")
+
+
 def docker_unusable_reason() -> str | None:
     """Why Docker cannot be used here, or None when it can."""
     if shutil.which("docker") is None:

@@ -20,7 +20,7 @@ from types import SimpleNamespace
 import numpy as np
 import pyarrow as pa
 import pytest
-from conftest import HAS_VULKAN
+from conftest import require_vulkan
 from PIL import Image
 
 from swarmrt.runtime.telemetry import screenshot, viewer, writer
@@ -487,11 +487,8 @@ def test_swarm_colours_are_stable_and_grey_when_alone() -> None:
 # ---- rendering a recording to a PNG (runtime/telemetry/screenshot.py) ------------------------
 
 @pytest.mark.slow
-@pytest.mark.skipif(
-    not HAS_VULKAN,
-    reason="no Vulkan driver for the headless viewer: apt-get install -y mesa-vulkan-drivers",
-)
 def test_render_rrd_draws_the_whole_run(saved_run: tuple[Path, dict], tmp_path: Path) -> None:
+    require_vulkan()
     rendered = screenshot.render_rrd(
         saved_run[0], tmp_path / "shots" / "view.png", size=(960, 540), renderer="vulkan"
     )
