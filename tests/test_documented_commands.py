@@ -85,6 +85,8 @@ def documented_commands() -> dict[str, list[str]]:
 _HERE = "tests/test_documented_commands.py"
 _LIVE = "tests/test_live_faults.py"
 _DOCKER = "tests/test_docker.py"
+_SCREENSHOT = ("tests/test_telemetry.py::"
+               "test_the_documented_screenshot_command_writes_the_png_and_says_where_the_cursor_is")
 _FAULTS = "tests/test_docker_faults.py"
 _CONSOLE = "tests/test_console.py"
 RUN_BY: dict[str, str] = {
@@ -182,9 +184,9 @@ RUN_BY: dict[str, str] = {
     "swarmrt maps --out DIR": f"{_HERE}::test_maps_writes_every_builtin_map",
     "swarmrt maps --out DIR --scale 1": f"{_HERE}::test_maps_at_scale_1_load_back_as_the_builtin_maps",
     ".venv/bin/python -m swarmrt.runtime.telemetry.screenshot results/b/run.rrd "
-    "docs/rerun_view.png --renderer vulkan": "tests/test_telemetry.py::test_render_rrd_draws_the_whole_run",
+    "docs/rerun_view.png --renderer vulkan": _SCREENSHOT,
     ".venv/bin/python -m swarmrt.runtime.telemetry.screenshot runs/42/run.rrd shot.png "
-    "--renderer vulkan": "tests/test_telemetry.py::test_render_rrd_draws_the_whole_run",
+    "--renderer vulkan": _SCREENSHOT,
     "swarmrt telemetry": f"{_DOCKER}::test_episode_completes_with_every_output",
     "--rerun save|spawn|connect|web|off": f"{_HERE}::test_rerun_spawn_from_the_cli",
     "--rerun spawn": f"{_HERE}::test_rerun_spawn_from_the_cli",

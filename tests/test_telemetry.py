@@ -503,6 +503,25 @@ def test_render_rrd_draws_the_whole_run(saved_run: tuple[Path, dict], tmp_path: 
             assert rgba[:3] in colours, f"the map's {name} colour is not in the picture"
 
 
+@pytest.mark.slow
+def test_the_documented_screenshot_command_writes_the_png_and_says_where_the_cursor_is(
+        saved_run: tuple[Path, dict], tmp_path: Path) -> None:
+    """README / docs/telemetry.md: ``python -m swarmrt.runtime.telemetry.screenshot RUN.rrd
+    OUT.png --renderer vulkan``, as a user runs it."""
+    require_vulkan()
+    png = tmp_path / "shot.png"
+    done = subprocess.run(
+        [sys.executable, "-m", "swarmrt.runtime.telemetry.screenshot", str(saved_run[0]),
+         str(png), "--renderer", "vulkan"], capture_output=True, text=True, timeout=600,
+        env={**os.environ, "XDG_CONFIG_HOME": str(tmp_path / "xdg-config"),
+             "XDG_DATA_HOME": str(tmp_path / "xdg-data")})
+    assert done.returncode == 0, done.stderr[-2000:]
+    last = STEPS - 1
+    assert done.stdout.startswith(f"screenshot: {png}, time cursor at step {last} of {last} "
+                                  "(settled after "), done.stdout
+    assert Image.open(png).size == screenshot.DEFAULT_SIZE
+
+
 class FakeViewer:
     """Stands in for ``rerun.experimental.ViewerClient``: scripted states and screenshots."""
 
