@@ -37,6 +37,7 @@ from swarmrt.agents.lists import csr, neighbour_lists
 from swarmrt.agents.policy import policy_for, swarm_decision, system_choice, system_decision
 from swarmrt.agents.swarm import MemberReports, SwarmBatch, SwarmDecision, SwarmMemory, swarm_step
 from swarmrt.agents.system import Contacts, SwarmStats, SystemAgent
+from swarmrt.sim.kernels import IDLE
 
 if TYPE_CHECKING:
     from swarmrt.runtime.config import RunConfig
@@ -155,7 +156,7 @@ def report_rows(members: list[int], reports: dict[int, Message]) -> MemberReport
     rows = MemberReports(np.asarray(members, dtype=np.int64), np.full(m, -1, np.int64),
                          np.full(m, -1, np.int64), np.zeros(m, bool), np.full((m, 2), np.nan),
                          np.full(m, np.nan), np.full(m, np.nan), np.zeros(m, bool),
-                         np.full(m, 2, np.int64), np.zeros(m))
+                         np.full(m, IDLE, np.int64), np.zeros(m))
     for k, rid in enumerate(members):
         r = reports.get(rid)
         if r is None:

@@ -535,7 +535,7 @@ class SystemAgent:
         the size) from its located followers nearest the sectors ``go`` (those in it first),
         if both parts keep at least th_i robots (and two: a leader and a follower)."""
         n = len(st.sector_scores)
-        where = {int(m): int(sec) for m, sec in zip(st.members, st.sectors, strict=True)}
+        where = _sector_of_member(st)
         followers = [m for m in s.members if m != s.leader and where.get(m, -1) >= 0]
 
         def distance(m: int) -> tuple[int, int]:
@@ -554,7 +554,7 @@ class SystemAgent:
         """The new swarm's leader: of its members out in the sectors ``go``, the one farthest
         from the old leader (the furthest into its branch) by the latest reported positions;
         else the best-scored."""
-        where = {int(m): int(sec) for m, sec in zip(st.members, st.sectors, strict=True)}
+        where = _sector_of_member(st)
         placed = [(float(np.hypot(*pose[1])), m) for m in group if where.get(m) in go
                   and (pose := contacts.pose(m, leader, t - 2)) is not None]
         if placed:
@@ -576,7 +576,7 @@ class SystemAgent:
                         t: int) -> tuple[int, float] | None:
         """The old swarm's direction: towards its remaining members in the sectors ``keep``
         (their mean reported position, leader frame), else None."""
-        where = {int(m): int(sec) for m, sec in zip(st.members, st.sectors, strict=True)}
+        where = _sector_of_member(st)
         poses = [pose for m in s.members if m != s.leader and where.get(m, -1) in keep
                  and (pose := contacts.pose(m, s.leader, t - 2)) is not None]
         if not poses:
@@ -610,3 +610,8 @@ def _back(st: SwarmStats) -> str:
     if not np.isfinite(st.back):
         return "none"
     return f"{np.degrees(st.back) % 360:.0f} deg"
+
+
+def _sector_of_member(st: SwarmStats) -> dict[int, int]:
+    """Each located member's mobility sector (-1: not in any), by robot id."""
+    return {int(m): int(sec) for m, sec in zip(st.members, st.sectors, strict=True)}

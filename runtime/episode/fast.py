@@ -63,6 +63,7 @@ from swarmrt.runtime.bus.inbox import check_within_horizon
 from swarmrt.runtime.config import RunConfig
 from swarmrt.runtime.episode.radio import KEY, FastRadio, ReportStore
 from swarmrt.runtime.episode.record import EpisodeRecord
+from swarmrt.sim.kernels import IDLE
 from swarmrt.sim.maps import GridMap
 from swarmrt.sim.world import World
 
@@ -90,7 +91,7 @@ class Reports:
         return Reports(np.full(m, -1, np.int64), np.full(m, -1, np.int64),
                        np.full(m, -1, np.int64), np.zeros(m, np.int64), np.zeros(m, bool),
                        np.full((m, 2), np.nan), np.full(m, np.nan), np.full(m, np.nan),
-                       np.zeros(m, bool), np.full(m, 2, np.int64), np.zeros(m),
+                       np.zeros(m, bool), np.full(m, IDLE, np.int64), np.zeros(m),
                        np.full((m, 2), np.nan))
 
 
