@@ -20,9 +20,11 @@ has a future, so the last reward before it is bootstrapped with gamma V(final ob
 as SB3 does, and only then is the return cut (the next observation is the new episode's).
 
 The pieces are public because Method C's hierarchical trainer
-(:mod:`swarmrt.runtime.learn.method_c`) is built from them: :class:`Agent`,
-:func:`nstep_returns` and :func:`a2c_loss`. :func:`train` is the plain loop for any
-Gymnasium environment.
+(:mod:`swarmrt.runtime.learn.method_c`) is built from them: :class:`Agent`, :func:`a2c_loss`,
+:func:`optimise` and the divergence checks. Its returns are :func:`nstep_returns`'s without
+its episode boundaries (a Method C rollout never spans two episodes), so it sums them in place.
+:func:`train` is the plain loop for any Gymnasium environment (and what tests it on
+CartPole).
 """
 
 from __future__ import annotations
@@ -78,7 +80,9 @@ class A2CArgs:
                 (self.total_timesteps >= 1,
                  f"total_timesteps must be >= 1, got {self.total_timesteps}"),
                 (0.0 <= self.gamma <= 1.0, f"gamma must be in [0, 1], got {self.gamma}"),
-                (self.learning_rate > 0, f"learning_rate must be > 0, got {self.learning_rate}"),
+                (0 < self.learning_rate <= MAX_LEARNING_RATE,
+                 f"learning_rate must be in (0, {MAX_LEARNING_RATE:g}] (Adam moves every "
+                 f"weight by about the learning rate per step), got {self.learning_rate}"),
                 (self.seed >= 0, f"seed must be >= 0, got {self.seed}"),
                 (1 <= self.hidden <= MAX_HIDDEN,
                  f"hidden must be in [1, {MAX_HIDDEN}], got {self.hidden}"),
@@ -98,6 +102,9 @@ MAX_NUM_ENVS = 1024
 """Upper bound of :attr:`A2CArgs.num_envs` (worlds in one batch)."""
 MAX_HIDDEN = 1024
 """Upper bound of :attr:`A2CArgs.hidden` (width of the MLPs' hidden layers)."""
+MAX_LEARNING_RATE = 1.0
+"""Upper bound of :attr:`A2CArgs.learning_rate`: Adam's step is about the learning rate per
+weight, and the initial weights are of order 1."""
 LOG_STD_RANGE = (-5.0, 2.0)
 """Allowed :attr:`A2CArgs.log_std_init`: the Gaussian's initial log std on actions in
 [-1, 1]."""
@@ -204,6 +211,38 @@ def a2c_loss(logprob: torch.Tensor, entropy: torch.Tensor, value: torch.Tensor,
                   "entropy": ent.item()}
 
 
+class TrainingDiverged(ValueError):
+    """An update whose loss, parameters or policy outputs are not finite: training cannot go
+    on, and nothing of it after the last finite state may be kept."""
+
+
+def nonfinite_loss(loss: torch.Tensor, parts: dict[str, float]) -> str | None:
+    """The first part of an A2C loss that is not finite, as ``"value_loss inf"``; else None."""
+    for name, value in (*parts.items(), ("loss", loss.item())):
+        if not math.isfinite(value):
+            return f"{name} {value}"
+    return None
+
+
+def broken_network(agent: Agent, name: str, obs: torch.Tensor | None = None) -> str | None:
+    """What makes ``agent`` unusable after an update, or None: a parameter that is not
+    finite, a Gaussian standard deviation that overflowed or vanished, or (on ``obs``, the
+    update's states) an actor or critic output that is not finite."""
+    for key, param in agent.named_parameters():
+        if not bool(torch.isfinite(param).all()):
+            return f"{name}'s {key} is not finite"
+    with torch.no_grad():
+        if not agent.discrete:
+            std = agent.log_std.exp()
+            if not bool((torch.isfinite(std) & (std > 0)).all()):
+                return f"{name}'s standard deviation is {std.tolist()}"
+        if obs is not None and len(obs):
+            for part, out in (("actor", agent.actor(obs)), ("critic", agent.critic(obs))):
+                if not bool(torch.isfinite(out).all()):
+                    return f"{name}'s {part} outputs are not finite"
+    return None
+
+
 def seed_everything(seed: int) -> None:
     """Seed torch and make it deterministic on the CPU (one thread: the machine is shared,
     and the summation order of a parallel reduction would vary)."""
@@ -292,7 +331,14 @@ def train(make_env: Callable[[], gym.Env], args: A2CArgs,
         _, logprob, entropy, value = agent.get_action_and_value(
             obs_buf.reshape(-1, n_obs), act.reshape(-1, *act.shape[2:]))
         loss, parts = a2c_loss(logprob, entropy, value, returns.reshape(-1), args)
-        optimise(list(agent.parameters()), optimizer, loss, args.max_grad_norm)
+        why = nonfinite_loss(loss, parts)
+        if why is None:
+            optimise(list(agent.parameters()), optimizer, loss, args.max_grad_norm)
+            why = broken_network(agent, "the agent", obs_buf.reshape(-1, n_obs))
+        if why is not None:
+            envs.close()
+            raise TrainingDiverged(f"training diverged at update {update + 1} ({why}): lower "
+                                   f"learning_rate or the reward scale")
         if on_update is not None:
             parts["seconds"] = time.monotonic() - started
             on_update(global_step, parts)

@@ -29,7 +29,13 @@ episode at the same step, so an update never straddles two episodes of one world
 **Reproducible.** torch is seeded and single-threaded, the sampling uses torch's generator,
 the world seeds follow from (seed, episode, world); a checkpoint holds the networks, the
 optimiser, torch's RNG state and the curve so far, and is written at episode ends, so
-``--resume`` continues exactly where the run was cut.
+``--resume`` continues exactly where the run was cut. Only what cannot change the trained
+numbers may differ on resume (:func:`resume_differences`).
+
+**Divergence.** Every update checks its loss before the step and the networks after it
+(:func:`~swarmrt.runtime.learn.a2c.broken_network`); the first that is not finite stops
+training with :class:`~swarmrt.runtime.learn.a2c.TrainingDiverged`, and only the last
+finished episode's state (finite) is on disk.
 
 **Validation** (``[train] validate_every``): the policy as deployed (numpy, deterministic
 actions) is run on validation worlds every so many episodes; validation.csv logs its R(T)
@@ -64,7 +70,16 @@ from swarmrt.agents.system import DIRECTIVES
 from swarmrt.runtime.config import ConfigError, RunConfig, from_dict, read_toml
 from swarmrt.runtime.episode.fast import FastRunner
 from swarmrt.runtime.files import atomic_path
-from swarmrt.runtime.learn.a2c import A2CArgs, Agent, a2c_loss, optimise, seed_everything
+from swarmrt.runtime.learn.a2c import (
+    A2CArgs,
+    Agent,
+    TrainingDiverged,
+    a2c_loss,
+    broken_network,
+    nonfinite_loss,
+    optimise,
+    seed_everything,
+)
 from swarmrt.runtime.learn.export import export_policy
 from swarmrt.runtime.learn.spec import ActionSection, RewardSection, reward
 from swarmrt.runtime.progress import Progress
@@ -152,7 +167,9 @@ def train_config(data: dict[str, Any]) -> TrainConfig:
                               f"{', '.join([*_OWN, *_PASSED])}")
     parts = {name: _typed(name, cls, data.get(name, {})) for name, cls in _OWN.items()}
     t, a, act = parts["train"], parts["a2c"], parts["actions"]
-    for ok, what in ((t.robots >= 1, "[train] robots must be >= 1"),
+    for ok, what in ((bool(t.out.strip()), f"[train] out must be a non-empty path, got "
+                                           f"{t.out!r}"),
+                     (t.robots >= 1, "[train] robots must be >= 1"),
                      (t.episode_steps >= 1, "[train] episode_steps must be >= 1"),
                      (t.checkpoint_every >= 1, "[train] checkpoint_every must be >= 1"),
                      (t.validate_every >= 0, "[train] validate_every must be >= 0"),
@@ -242,8 +259,7 @@ class TrainingDecider:
     def decide_system(self, obs: np.ndarray) -> np.ndarray:
         """Sample a_u for every world; remember state and action."""
         x = torch.as_tensor(obs, dtype=torch.float32)
-        with torch.no_grad():
-            u = self.system.distribution(x).sample()
+        u = _sample(self.system, "pi_s", x)
         self.current["system_obs"], self.current["system_act"] = x, u
         if self.system.discrete:  # eq. 7: the index of the directive
             return u.numpy().astype(np.float64)[:, None]
@@ -252,11 +268,24 @@ class TrainingDecider:
     def decide_swarm(self, obs: np.ndarray, worlds: np.ndarray) -> np.ndarray:
         """Sample a_l for every swarm of every world; remember states, actions, worlds."""
         x = torch.as_tensor(obs, dtype=torch.float32)
-        with torch.no_grad():
-            u = self.swarm.distribution(x).sample()
+        u = _sample(self.swarm, "pi_w", x)
         self.current["swarm_obs"], self.current["swarm_act"] = x, u
         self.current["swarm_world"] = torch.as_tensor(worlds, dtype=torch.int64)
         return scale_action(u.numpy().astype(np.float64), *self.swarm_bounds)
+
+
+def _sample(agent: Agent, name: str, x: torch.Tensor) -> torch.Tensor:
+    """An action of ``agent`` per row of ``x``; a distribution whose parameters or samples
+    are not finite is a :class:`TrainingDiverged` (every update checks the networks first,
+    so this is the last guard)."""
+    try:
+        with torch.no_grad():
+            u = agent.distribution(x).sample()
+    except ValueError:  # torch's check of the distribution's parameters
+        u = None
+    if u is None or not bool(torch.isfinite(u).all()):
+        raise TrainingDiverged(f"{name}'s action distribution is not finite")
+    return u
 
 
 def value_h(system: Agent, swarm: Agent, step: dict[str, Any], n_worlds: int) -> torch.Tensor:
@@ -327,11 +356,27 @@ def _unreadable(path: Path, why: str) -> ConfigError:
                        f"--out")
 
 
+def _check_saved_network(name: str, saved: Any, own: dict[str, torch.Tensor]) -> None:
+    """A checkpoint's network ``saved`` has the layers and shapes of ``own`` and finite
+    weights (raises ValueError)."""
+    if not isinstance(saved, dict) or saved.keys() != own.keys():
+        raise ValueError(f"its {name} network has other layers")
+    for key, value in own.items():
+        if not isinstance(saved[key], torch.Tensor) or saved[key].shape != value.shape:
+            got = getattr(saved[key], "shape", type(saved[key]).__name__)
+            raise ValueError(f"its {name} network's {key} is {tuple(got)}, this config's is "
+                             f"{tuple(value.shape)} (another feature set or [a2c] hidden?)")
+        if not bool(torch.isfinite(saved[key]).all()):
+            raise ValueError(f"its {name} network's {key} is not finite (a diverged run)")
+
+
 class Trainer:
     """One training run: its config, networks, optimiser, curve and outputs."""
 
     def __init__(self, cfg: TrainConfig, out: Path | None = None) -> None:
         self.cfg = cfg
+        if out is not None and not str(out).strip():
+            raise ConfigError(f"--out must be a non-empty path, got {str(out)!r}")
         self.out = Path(out if out is not None else cfg.train.out)
         seed_everything(cfg.a2c.seed)
         run = cfg.run
@@ -361,16 +406,19 @@ class Trainer:
         """Where the checkpoint lives."""
         return self.out / "checkpoint.pt"
 
+    def state(self) -> dict[str, Any]:
+        """What a checkpoint holds (:data:`CHECKPOINT_KEYS`); the tensors are the live ones."""
+        return {"system": self.system.state_dict(), "swarm": self.swarm.state_dict(),
+                "optimizer": self.optimizer.state_dict(), "rng": torch.get_rng_state(),
+                "episode": self.episode, "env_steps": self.env_steps,
+                "updates": self.updates, "seconds": self.seconds, "curve": self.curve,
+                "validations": self.validations, "config": _plain(self.cfg)}
+
     def save(self) -> None:
         """Checkpoint (at an episode end), curve files and the exported policy."""
         self.out.mkdir(parents=True, exist_ok=True)
-        state = {"system": self.system.state_dict(), "swarm": self.swarm.state_dict(),
-                 "optimizer": self.optimizer.state_dict(), "rng": torch.get_rng_state(),
-                 "episode": self.episode, "env_steps": self.env_steps,
-                 "updates": self.updates, "seconds": self.seconds, "curve": self.curve,
-                 "validations": self.validations, "config": _plain(self.cfg)}
         with atomic_path(self.checkpoint_path) as tmp:
-            torch.save(state, tmp)
+            torch.save(self.state(), tmp)
         self.export(self.out / "policy.npz")
         write_curve(self.out, self.curve)
 
@@ -392,18 +440,26 @@ class Trainer:
         missing = sorted(CHECKPOINT_KEYS - state.keys())
         if missing:
             raise _unreadable(path, f"it lacks {', '.join(missing)}")
+        if not isinstance(state["config"], dict):
+            raise _unreadable(path, f"its config is a {type(state['config']).__name__}")
+        differ = resume_differences(state["config"], _plain(self.cfg),
+                                    bool(state.get("validations")))
+        if differ:
+            raise ConfigError(f"{path} was written by another training config "
+                              f"({'; '.join(differ[:4])}); only the budget ([a2c] "
+                              f"total_timesteps, unless anneal_lr) and where and how often "
+                              f"outputs are written ([train] {', '.join(OUTPUT_KEYS)}) may "
+                              f"change on --resume: resume with that config or start a new "
+                              f"--out")
         try:
-            same = _resumable(state["config"]) == _resumable(_plain(self.cfg))
-        except (KeyError, TypeError, AttributeError) as err:
-            raise _unreadable(path, f"its config is malformed: {err!r}") from None
-        if not same:
-            raise ConfigError(f"{path} was written by another training config (only the "
-                              f"budget, [a2c] total_timesteps, may change on --resume); resume "
-                              f"with that config or start a new --out")
-        try:
-            system, swarm, optimizer = self._restored(state)
+            self._adopt(state)
         except (KeyError, TypeError, ValueError, RuntimeError, IndexError) as err:
             raise _unreadable(path, _first_line(err)) from None
+
+    def _adopt(self, state: dict[str, Any]) -> None:
+        """Continue from ``state`` (a checkpoint's); raises, leaving this trainer as it was,
+        when it does not fit."""
+        system, swarm, optimizer = self._restored(state)
         self.system, self.swarm, self.optimizer = system, swarm, optimizer
         self.params = [*system.parameters(), *swarm.parameters()]
         torch.set_rng_state(state["rng"])
@@ -416,16 +472,8 @@ class Trainer:
         against this config's shapes (raises; this trainer is left as it was)."""
         system, swarm = copy.deepcopy(self.system), copy.deepcopy(self.swarm)
         for name, net in (("system", system), ("swarm", swarm)):
-            saved, own = state[name], net.state_dict()
-            if not isinstance(saved, dict) or saved.keys() != own.keys():
-                raise ValueError(f"its {name} network has other layers")
-            for key, value in own.items():
-                if not isinstance(saved[key], torch.Tensor) or saved[key].shape != value.shape:
-                    got = getattr(saved[key], "shape", type(saved[key]).__name__)
-                    raise ValueError(f"its {name} network's {key} is {tuple(got)}, this "
-                                     f"config's is {tuple(value.shape)} (another feature set "
-                                     f"or [a2c] hidden?)")
-            net.load_state_dict(saved)
+            _check_saved_network(name, state[name], net.state_dict())
+            net.load_state_dict(state[name])
         params = [*system.parameters(), *swarm.parameters()]
         optimizer = torch.optim.Adam(params, lr=self.cfg.a2c.learning_rate, eps=1e-5)
         optimizer.load_state_dict(state["optimizer"])
@@ -464,21 +512,47 @@ class Trainer:
     def train(self, progress: Progress | None = None) -> list[dict[str, Any]]:
         """Train until the budget is spent; returns the learning curve (one row per episode)."""
         total = self.total_episodes()
+        unsaved: dict[str, Any] | None = None  # the last episode's state when not on disk
         while self.episode < total:
             started = time.monotonic()
-            row = self.run_episode()
+            try:
+                row = self.run_episode()
+            except TrainingDiverged as err:
+                raise self._diverged(err, unsaved) from None
             self.seconds += time.monotonic() - started
             row["seconds"] = round(self.seconds, 2)
             self.curve.append(row)
             every = self.cfg.train.validate_every
             if every and self.episode % every == 0:
                 self.validations.append(self.validate())
-            if self.episode % self.cfg.train.checkpoint_every == 0 or self.episode == total:
-                self.save()
+            unsaved = self._save_or_keep(total)
             if progress is not None:
                 progress.update_to(self.env_steps, episode=self.episode,
                                    R=f"{row['final_rate_mean']:.1%}")
         return self.curve
+
+    def _save_or_keep(self, total: int) -> dict[str, Any] | None:
+        """At an episode end: save when a checkpoint is due (returns None), else return a
+        copy of the state, which a divergence before the next checkpoint saves."""
+        if self.episode % self.cfg.train.checkpoint_every == 0 or self.episode == total:
+            self.save()
+            return None
+        return copy.deepcopy(self.state())
+
+    def _diverged(self, err: TrainingDiverged, unsaved: dict[str, Any] | None
+                  ) -> TrainingDiverged:
+        """Stop a diverged training: the last finished episode's state goes to disk if it is
+        not there yet (its weights are finite: every update checks them); returns the
+        error to raise."""
+        at = self.episode + 1
+        if unsaved is not None:
+            self._adopt(unsaved)
+            self.save()
+        kept = (f"{self.out} keeps the checkpoint and policy of episode {self.episode}"
+                if self.episode else "nothing was written")
+        return TrainingDiverged(f"training diverged at episode {at} ({err}): lower [a2c] "
+                                f"learning_rate or the [reward] weights and start a new "
+                                f"--out; {kept}")
 
     def validate(self) -> dict[str, Any]:
         """Run the current policy as deployed on the validation worlds; keep it as
@@ -569,13 +643,26 @@ class Trainer:
             entropies.append(ent)
         loss, parts = a2c_loss(torch.cat(logps), torch.stack(entropies), torch.cat(values),
                                torch.cat(targets), a)
+        why = nonfinite_loss(loss, parts)
+        if why is not None:
+            raise TrainingDiverged(why)
         if a.anneal_lr:
             done = self.env_steps / max(a.total_timesteps, 1)
             self.optimizer.param_groups[0]["lr"] = a.learning_rate * max(1.0 - done, 0.0)
         optimise(self.params, self.optimizer, loss, a.max_grad_norm)
+        self._check_networks(steps)
         self.updates += 1
         rollout.steps = [] if last else rollout.steps[-1:]
         return parts
+
+    def _check_networks(self, steps: list[dict[str, Any]]) -> None:
+        """Raise :class:`TrainingDiverged` when an update left a network unusable (checked on
+        the update's states)."""
+        swarm_obs = [step["swarm_obs"] for step in steps if "swarm_obs" in step]
+        why = broken_network(self.system, "pi_s", torch.cat([s["system_obs"] for s in steps])) \
+            or broken_network(self.swarm, "pi_w", torch.cat(swarm_obs) if swarm_obs else None)
+        if why is not None:
+            raise TrainingDiverged(why)
 
     def _final_rates(self, runner: FastRunner) -> np.ndarray:
         """R(T) of every world of a finished runner (eq. 9)."""
@@ -618,9 +705,43 @@ def _plain(cfg: TrainConfig) -> dict[str, Any]:
             **{name: asdict(getattr(cfg.run, name)) for name in _PASSED}}
 
 
-def _resumable(plain: dict[str, Any]) -> dict[str, Any]:
-    """A config without its budget: what must match for a run to be resumed."""
-    return {**plain, "a2c": {k: v for k, v in plain["a2c"].items() if k != "total_timesteps"}}
+OUTPUT_KEYS = ("out", "checkpoint_every", "validate_every")
+"""``[train]`` keys that may change on ``--resume``: where and how often outputs are written.
+None changes the trained weights or the curve (saving and validating draw on no training
+randomness), nor what a validation measures."""
+
+
+def _free_keys(plain: dict[str, Any], validated: bool) -> set[tuple[str, str]]:
+    """(section, key) of the settings that may differ on resume: :data:`OUTPUT_KEYS`; the
+    budget unless anneal_lr (its learning-rate schedule follows the budget); the validation
+    worlds while no validation has been logged (none would compare with the next)."""
+    free = {("train", key) for key in OUTPUT_KEYS}
+    if not plain["a2c"]["anneal_lr"]:
+        free.add(("a2c", "total_timesteps"))
+    if not validated:
+        free |= {("train", "validate_episodes"), ("train", "validate_seed")}
+    return free
+
+
+def _shown(section: dict[str, Any], key: str) -> str:
+    return repr(section[key]) if key in section else "absent"
+
+
+def resume_differences(old: dict[str, Any], new: dict[str, Any], validated: bool
+                       ) -> list[str]:
+    """The settings of a checkpoint's config ``old`` that differ from this config ``new``
+    and may not change on resume, as "[a2c] learning_rate: 0.001 there, 0.002 here"."""
+    free = _free_keys(new, validated)
+    out = []
+    for name in [*new, *(n for n in old if n not in new)]:
+        a, b = old.get(name), new.get(name)
+        if not isinstance(a, dict) or not isinstance(b, dict):
+            out.append(f"[{name}]: {a!r} there, {b!r} here")
+            continue
+        for key in [*b, *(k for k in a if k not in b)]:
+            if (name, key) not in free and (key in a, a.get(key)) != (key in b, b.get(key)):
+                out.append(f"[{name}] {key}: {_shown(a, key)} there, {_shown(b, key)} here")
+    return out
 
 
 def write_curve(out: Path, curve: list[dict[str, Any]]) -> None:

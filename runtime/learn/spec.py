@@ -6,7 +6,8 @@ environments (:mod:`swarmrt.runtime.learn.envs`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -23,6 +24,21 @@ class RewardSection:
     """Per blocked drive per robot per step (the fraction of drives blocked)."""
     alone: float = 0.2
     """Per fraction of robots in no swarm at the period's end (lost from their swarm)."""
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            ok = isinstance(value, int | float) and not isinstance(value, bool)
+            if not ok or not math.isfinite(value) or not 0 <= value <= MAX_REWARD_WEIGHT:
+                raise ValueError(f"{f.name} must be a number in [0, {MAX_REWARD_WEIGHT:g}] (the "
+                                 f"reward subtracts the collision and alone terms itself; the "
+                                 f"shipped configs use 1.0 / 0.1 / 0.05), got {value!r}")
+
+
+MAX_REWARD_WEIGHT = 1000.0
+"""Upper bound of every ``[reward]`` weight: a decision period gains about 0.1 percentage
+points of R(t), so a weight of 1000 already makes rewards of order 100, and far larger ones
+overflow the returns and the value loss."""
 
 
 @dataclass(frozen=True)
