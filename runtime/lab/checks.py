@@ -3,10 +3,12 @@ raises the error class its caller passes, naming the key (``where``)."""
 
 from __future__ import annotations
 
+import re
+from pathlib import Path
 from typing import Any
 
 from swarmrt.runtime.config import ConfigError
-from swarmrt.sim.maps import BUILTIN_NAMES
+from swarmrt.sim.maps import BUILTIN_NAMES, GridMap, MapError, names_map_file, resolve_env
 
 
 def env_label(spec: str) -> str:
@@ -14,6 +16,59 @@ def env_label(spec: str) -> str:
     file, ``cave:SEED``) as written."""
     text = spec.strip()
     return text.upper() if text.upper() in BUILTIN_NAMES else text
+
+
+def env_slug(env: str) -> str:
+    """An environment made file-name safe (``cave:7`` -> ``cave_7``)."""
+    return re.sub(r"[^A-Za-z0-9_.]+", "_", env)
+
+
+def map_identity(env: str, grid: GridMap) -> str:
+    """Which map an environment (made as ``grid``) is, whatever its spelling: the name of a
+    map the code makes (``cave:01`` and ``cave:1`` are both ``cave:1``), or a map file's
+    resolved path."""
+    return str(Path(env.strip()).resolve()) if names_map_file(env) else grid.name
+
+
+def check_envs(where: str, value: Any, error: type[ConfigError] = ConfigError
+               ) -> tuple[str, ...]:
+    """A config's environments (:func:`check_names`), as :func:`env_label` names them: each
+    a map :func:`resolve_env` makes, no map twice (:func:`map_identity`), and no two whose
+    runs would have the same file names (:func:`env_slug`); else ``error``."""
+    envs = []
+    seen: dict[str, str] = {}
+    slugs: dict[str, str] = {}
+    for given in check_names(where, value, error=error):
+        env = env_label(given)
+        try:
+            identity = map_identity(env, resolve_env(env))
+        except (MapError, OSError) as err:
+            raise error(f"{where}: {err}") from None
+        if identity in seen:
+            raise error(f"{where} lists a value twice: {seen[identity]!r} and {given!r} are "
+                        f"the same map")
+        if env_slug(env) in slugs:
+            raise error(f"{where}: {slugs[env_slug(env)]!r} and {given!r} give the same file "
+                        f"names ({env_slug(env)}); rename one of the map files")
+        seen[identity] = slugs[env_slug(env)] = given
+        envs.append(env)
+    return tuple(envs)
+
+
+def check_numbers(where: str, value: Any, lo: float, hi: float, integer: bool,
+                  error: type[ConfigError] = ConfigError) -> tuple:
+    """``value`` as a tuple (of floats unless ``integer``) if it is a non-empty list of
+    numbers (integers if ``integer``; not bools) in [lo, hi], none twice; else ``error``."""
+    kinds = (int,) if integer else (int, float)
+    if not isinstance(value, list) or not value or any(
+            isinstance(v, bool) or not isinstance(v, kinds) or not lo <= v <= hi
+            for v in value):
+        what = "integers" if integer else "numbers"
+        raise error(f"{where} must be a non-empty list of {what} in [{lo}, {hi}], got "
+                    f"{value!r}")
+    if len(set(value)) != len(value):
+        raise error(f"{where} lists a value twice: {value}")
+    return tuple(value if integer else (float(v) for v in value))
 
 
 def check_int(where: str, value: Any, lo: int, hi: int,

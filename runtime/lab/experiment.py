@@ -30,9 +30,11 @@ Outputs in OUT:
 - ``runs.csv`` (one row per run), ``summary.json``, ``summary.md`` (see :func:`summarise`);
 - ``fig6_final_rates.png``, ``fig6_progress.png``, ``fig7_<env>_<method>.png``.
 
-Resuming: a run whose json exists with the same config hash is not run again, so an
-interrupted experiment continues where it stopped and a finished one only redraws its
-summary. More episodes, methods or environments extend the directory; a changed run config
+Resuming: a run whose json is whole (:func:`read_run`) with the same config hash is not run
+again, so an interrupted experiment continues where it stopped and a finished one only redraws
+its summary; a run file or first-episode trajectory that cannot be read is named on stderr and
+run again. An interruption (Ctrl-C, SIGTERM, SIGHUP) says how many runs are saved
+(:func:`execute`). More episodes, methods or environments extend the directory; a changed run config
 (say another ``steps``, a redrawn map file: :func:`hashed_config`) into the same directory is
 an error, because its runs would not be comparable with the ones already there, and so is other
 code (:func:`~swarmrt.runtime.lab.manifest.code_fingerprint`, as for a study).
@@ -40,7 +42,6 @@ code (:func:`~swarmrt.runtime.lab.manifest.code_fingerprint`, as for a study).
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import hashlib
 import io
@@ -49,10 +50,10 @@ import math
 import multiprocessing as mp
 import os
 import queue as queue_module
-import re
 import signal
 import sys
 import time
+import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -63,7 +64,14 @@ import numpy as np
 from swarmrt.runtime.config import METHODS, ConfigError, RunConfig, from_dict, read_toml
 from swarmrt.runtime.episode.record import EpisodeRecord
 from swarmrt.runtime.files import write_atomic
-from swarmrt.runtime.lab.checks import check_int, check_names, env_label
+from swarmrt.runtime.interrupt import stop_signals
+from swarmrt.runtime.lab.checks import (
+    check_envs,
+    check_int,
+    check_names,
+    env_label,  # noqa: F401 (the lab's one, re-exported)
+    env_slug,
+)
 from swarmrt.runtime.lab.manifest import code_fingerprint, record_entries, recorded_entries
 from swarmrt.runtime.lab.stats import mann_whitney_u, quartiles
 from swarmrt.runtime.progress import Progress
@@ -127,11 +135,6 @@ class Experiment:
 # -- loading and validation ----------------------------------------------------------------
 
 
-def env_slug(env: str) -> str:
-    """An environment made file-name safe (``cave:7`` -> ``cave_7``)."""
-    return re.sub(r"[^A-Za-z0-9_.]+", "_", env)
-
-
 def run_slug(env: str, method: str, seed: int) -> str:
     """The file stem of one run: ``<env>-<method>-<seed>``."""
     return f"{env_slug(env)}-{method}-{seed}"
@@ -165,18 +168,7 @@ def experiment_from_dict(data: dict[str, Any], source: Path, episodes: int | Non
         if m not in METHODS:
             raise ExperimentError(f"[experiment] methods: unknown method {m!r}; expected one "
                                   f"of {', '.join(METHODS)}")
-    envs = [env_label(e) for e in _names("[experiment] envs", exp["envs"])]
-    for where, items in (("methods", methods), ("envs", envs)):
-        if len(set(items)) != len(items):
-            raise ExperimentError(f"[experiment] {where} lists a value twice: {items}")
-    slugs = [env_slug(e) for e in envs]
-    if len(set(slugs)) != len(slugs):
-        raise ExperimentError(f"[experiment] envs {envs} give the same file names")
-    for env in envs:
-        try:
-            resolve_env(env)
-        except (MapError, OSError) as err:
-            raise ExperimentError(f"[experiment] envs: {err}") from None
+    envs = check_envs("[experiment] envs", exp["envs"], ExperimentError)
     n_episodes = _int("[experiment] episodes", exp["episodes"], 1, 100_000)
     if episodes is not None:
         n_episodes = _int("--episodes", episodes, 1, 100_000)
@@ -335,6 +327,10 @@ class Task:
     """The seed whose trajectory is saved for Fig. 7 (the first episode), if in this task."""
     runs_dir: str
 
+    def stems(self) -> list[str]:
+        """The file stems of its runs (in ``runs_dir``)."""
+        return [run_slug(self.env, self.method, seed) for seed in self.seeds]
+
 
 _progress_queue: Any = None
 
@@ -430,17 +426,86 @@ def load_trajectory(path: Path) -> tuple[EpisodeRecord, np.ndarray]:
 # -- planning and running ------------------------------------------------------------------
 
 
-def _finished(path: Path, expected_hash: str, out: Path, pair: str) -> bool:
-    if not path.exists():
-        return False
+RUN_KEYS = ("env", "method", "seed", "config_hash", "result", "explored")
+"""The keys of an experiment's run file (:func:`run_task`) that its summary reads."""
+_RUN_TYPES: dict[str, type] = {
+    "env": str, "method": str, "condition": str, "config_hash": str, "seed": int,
+    "result": dict, "explored": list, "timeline": dict, "partition": dict}
+_RESULT_NUMBERS = ("final_exploration_rate", "efficiency", "collisions", "branches", "merges",
+                   "explorable_cells")
+_RESULT_STEPS = ("steps_to_50", "steps_to_80")
+"""What a run file's keys hold, and the numbers and steps (or null) of its result that the
+summaries and the report read."""
+
+
+def run_problem(doc: Any, keys: tuple[str, ...]) -> str | None:
+    """What keeps ``doc`` from being a whole run file with ``keys`` (None: nothing): a
+    missing key, a value of the wrong type, a result without its numbers."""
+    if not isinstance(doc, dict):
+        return "not a JSON object"
+    for key in keys:
+        if key not in doc:
+            return f"no {key!r}"
+        kind = _RUN_TYPES.get(key, object)
+        if isinstance(doc[key], bool) or not isinstance(doc[key], kind):
+            return f"{key!r} is not of type {kind.__name__}"
+    result = doc.get("result", {})
+    for key in _RESULT_NUMBERS:
+        value = result.get(key)
+        if isinstance(value, bool) or not isinstance(value, int | float) or \
+                not math.isfinite(value):
+            return f"result {key!r} is not a number"
+    for key in _RESULT_STEPS:
+        if result.get(key) is not None and (isinstance(result[key], bool)
+                                            or not isinstance(result[key], int)):
+            return f"result {key!r} is neither a step nor null"
+    return None
+
+
+def read_run(path: Path, keys: tuple[str, ...] = RUN_KEYS) -> tuple[dict[str, Any] | None, str]:
+    """A run file's document and "", or None and why it is not a whole run
+    (:func:`run_problem`): the one rule by which a resumed experiment or study counts a run
+    as done and a report or summary reads it."""
     try:
         doc = json.loads(path.read_text())
-        found = doc["config_hash"]
-    except (ValueError, KeyError, TypeError):
-        return False  # not ours or damaged: run it again
-    if found != expected_hash:
+    except OSError as err:
+        return None, err.strerror or str(err)
+    except ValueError:  # not JSON, not UTF-8
+        return None, "not JSON"
+    problem = run_problem(doc, keys)
+    return (None, problem) if problem else (doc, "")
+
+
+def _finished(path: Path, expected_hash: str, out: Path, pair: str,
+              keys: tuple[str, ...] = RUN_KEYS, stream=None) -> bool:
+    """Whether the run file ``path`` is a whole run of the config hashed ``expected_hash``
+    (another config's: an error). One that cannot be read is not done: it is named on
+    ``stream`` (default stderr) and run again."""
+    if not path.exists():
+        return False
+    doc, why = read_run(path, keys)
+    if doc is None:
+        _rerun_note(path, why, stream)
+        return False
+    if doc["config_hash"] != expected_hash:
         raise ExperimentError(_mismatch(out, pair, None, {}))
     return True
+
+
+def _rerun_note(path: Path, why: str, stream=None) -> None:
+    print(f"{path}: unreadable ({why}); running it again",
+          file=stream if stream is not None else sys.stderr)
+
+
+def trajectory_problem(path: Path) -> str | None:
+    """Why the Fig. 7 trajectory ``path`` cannot be loaded (None: it can)."""
+    try:
+        load_trajectory(path)
+    except FileNotFoundError:
+        return "missing"
+    except (OSError, ValueError, KeyError, TypeError, EOFError, zipfile.BadZipFile) as err:
+        return f"{type(err).__name__}: {err}"
+    return None
 
 
 def batch_size(pending: int, workers: int, most: int) -> int:
@@ -458,10 +523,11 @@ def split_runs(seeds: list[tuple[int, int]], batch: int) -> list[list[tuple[int,
     return [seeds[i : i + size] for i in range(0, len(seeds), size)]
 
 
-def plan_tasks(exp: Experiment, workers: int) -> tuple[list[Task], int]:
+def plan_tasks(exp: Experiment, workers: int, stream=None) -> tuple[list[Task], int]:
     """The tasks still to run and the number of runs already finished.
 
-    Checks OUT against the experiment's configs first (an error if they differ).
+    Checks OUT against the experiment's configs first (an error if they differ); a run file
+    or trajectory that cannot be read is named on ``stream`` (default stderr) and run again.
     """
     runs_dir = exp.out / "runs"
     pairs = []
@@ -477,9 +543,14 @@ def plan_tasks(exp: Experiment, workers: int) -> tuple[list[Task], int]:
         todo[(env, method)] = []
         for k, seed in enumerate(exp.seeds()):
             stem = run_slug(env, method, seed)
-            ok = _finished(runs_dir / f"{stem}.json", h, exp.out, f"{env}-{method}")
-            if ok and k == 0 and not (runs_dir / f"{stem}.npz").exists():
-                ok = False  # its Fig. 7 trajectory is missing: run it again
+            ok = _finished(runs_dir / f"{stem}.json", h, exp.out, f"{env}-{method}",
+                           stream=stream)
+            if ok and k == 0:  # its Fig. 7 trajectory, else run it again
+                why = trajectory_problem(runs_dir / f"{stem}.npz")
+                if why is not None:
+                    ok = False
+                    if why != "missing":
+                        _rerun_note(runs_dir / f"{stem}.npz", why, stream)
             if ok:
                 done += 1
             else:
@@ -526,28 +597,28 @@ class RunProgress:
         self.display.close()
 
 
-@contextlib.contextmanager
-def _terminate_exits():
-    """SIGTERM raises SystemExit(143) here (as Ctrl-C raises KeyboardInterrupt), so that the
-    pool's exit terminates its workers instead of leaving them running without a parent;
-    finished runs are on disk and the next call resumes."""
-    def stop(signum: int, frame: Any) -> None:
-        raise SystemExit(128 + signum)
-
+def execute(tasks: list, workers: int, bar: RunProgress, out: Path, total: int, done: int,
+            work: Callable[..., list[str]] = run_task, keys: tuple[str, ...] = RUN_KEYS
+            ) -> None:
+    """:func:`_execute`; when a signal stops it (Ctrl-C, SIGTERM, SIGHUP: :func:`stop_signals`),
+    the interruption's ``detail`` says how many of the ``total`` runs are saved in ``out``
+    (the ``done`` ones and the whole run files of ``tasks`` now on disk) and that the same
+    command resumes the rest."""
     try:
-        previous = signal.signal(signal.SIGTERM, stop)
-    except ValueError:  # not the main thread: leave the signal alone
-        yield
-        return
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+        with stop_signals():
+            _execute(tasks, workers, bar, work)
+    except KeyboardInterrupt as err:
+        saved = done + sum(read_run(Path(t.runs_dir) / f"{stem}.json", keys)[0] is not None
+                           for t in tasks for stem in t.stems())
+        err.detail = (f"{saved} of {total} runs saved in {out} (a batch still "
+                      f"stepping keeps none of its runs); the same command resumes the rest")
+        raise
 
 
 def _execute(tasks: list, workers: int, bar: RunProgress,
              work: Callable[..., list[str]] = run_task) -> None:
-    """Run ``work(task)`` for every task, in a pool of ``workers`` processes (or here)."""
+    """Run ``work(task)`` for every task, in a pool of ``workers`` processes (or here); the
+    pool's exit on an interruption terminates its workers, so none runs on without us."""
     if workers <= 1 or len(tasks) == 1:
         for task in tasks:
             bar.finish_runs(len(work(task, bar.advance)))
@@ -555,7 +626,7 @@ def _execute(tasks: list, workers: int, bar: RunProgress,
     ctx = mp.get_context("spawn")
     queue = ctx.Queue()
     with ctx.Pool(min(workers, len(tasks)), initializer=_init_worker,
-                  initargs=(queue,)) as pool, _terminate_exits():
+                  initargs=(queue,)) as pool:
         pending = {t.ident: pool.apply_async(work, (t,)) for t in tasks}
         while pending:
             try:
@@ -583,9 +654,9 @@ def run_experiment(config_path: str | Path, out: Path | None = None, workers: in
     if workers < 1:
         raise ExperimentError(f"--workers must be at least 1, got {workers}")
     started = time.perf_counter()
-    tasks, done = plan_tasks(exp, workers)
-    total = len(exp.envs) * len(exp.methods) * exp.episodes
     stream = progress_stream if progress_stream is not None else sys.stderr
+    tasks, done = plan_tasks(exp, workers, stream)
+    total = len(exp.envs) * len(exp.methods) * exp.episodes
     executed = sum(len(t.seeds) for t in tasks)
     print(f"experiment {exp.source}: {total} runs ({len(exp.envs)} envs x "
           f"{len(exp.methods)} methods x {exp.episodes} episodes, {exp.steps} steps), "
@@ -594,7 +665,7 @@ def run_experiment(config_path: str | Path, out: Path | None = None, workers: in
     if tasks:
         bar = RunProgress(total, done, sum(len(t.seeds) * t.steps for t in tasks), stream)
         try:
-            _execute(tasks, workers, bar)
+            execute(tasks, workers, bar, exp.out, total, done)
         finally:
             bar.close()
     wall = time.perf_counter() - started
@@ -611,13 +682,18 @@ def run_experiment(config_path: str | Path, out: Path | None = None, workers: in
 
 
 def collect_runs(exp: Experiment) -> list[dict[str, Any]]:
-    """Every run document of the experiment, in env, method, episode order."""
+    """Every run document of the experiment, in env, method, episode order (each one whole:
+    :func:`read_run`)."""
     runs = []
     for env in exp.envs:
         for method in exp.methods:
             for seed in exp.seeds():
                 path = exp.out / "runs" / f"{run_slug(env, method, seed)}.json"
-                runs.append(json.loads(path.read_text()))
+                doc, why = read_run(path)
+                if doc is None:
+                    raise ExperimentError(f"{path}: unreadable ({why}); run the same command "
+                                          f"again to run it again")
+                runs.append(doc)
     return runs
 
 

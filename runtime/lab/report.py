@@ -22,6 +22,7 @@ A run file that cannot be read is counted and named in the page, not skipped sil
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,10 +35,11 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from swarmrt.runtime.files import write_atomic
+from swarmrt.runtime.lab.checks import check_int, check_names, check_numbers
 from swarmrt.runtime.lab.experiment import _median_reached, _steps
 from swarmrt.runtime.lab.figures import method_colour, save_figure
 from swarmrt.runtime.lab.stats import holm, mann_whitney_u, quartiles, wilcoxon_signed_rank
-from swarmrt.runtime.lab.study import CLEAN, StudyError
+from swarmrt.runtime.lab.study import CLEAN, StudyError, keeps_timelines, read_study_run
 
 ALPHA = 0.05
 """The significance level of the findings (after Holm's correction where many tests)."""
@@ -87,36 +89,126 @@ def load_results(results: Path) -> Results:
                          "first, or name the study's output directory")
     try:
         study = json.loads(manifest.read_text())["study"]
-    except (ValueError, KeyError, TypeError) as err:
+    except (OSError, ValueError, KeyError, TypeError) as err:
         raise StudyError(f"{manifest} is not a study manifest: {err}") from None
+    check_study_fields(study, manifest)
+    timelines = {c["slug"] for c in study["conditions"] if keeps_timelines(c["kind"], c["slug"])}
+    timelines.add(CLEAN)  # the references' folder, also when the grid has no clean cell
     runs, unreadable = [], []
     for path in sorted((results / "runs").glob("*/*.json")):
-        try:
-            doc = json.loads(path.read_text())
-            if not all(k in doc for k in ("condition", "env", "method", "seed", "result")) or \
-                    not isinstance(doc["result"].get("final_exploration_rate"), float | int):
-                raise ValueError("not a run file")
-            runs.append(doc)
-        except (ValueError, TypeError, AttributeError, OSError):
+        doc, _ = read_study_run(path, path.parent.name in timelines)
+        if doc is None:
             unreadable.append(str(path.relative_to(results)))
-    try:
-        seeds = range(study["seed"], study["seed"] + study["episodes"])
-        cells = study_cells(study)
-    except (KeyError, TypeError) as err:
-        raise StudyError(f"{manifest} is not a study manifest: {err}") from None
+        else:
+            runs.append(doc)
+    seeds = range(study["seed"], study["seed"] + study["episodes"])
+    cells = study_cells(study)
     ours = [r for r in runs if r["seed"] in seeds and
             (r["condition"], r["env"], r["method"]) in cells]
     if not ours:
         raise StudyError(f"{results} has no finished run yet: run `swarmrt study` first")
+    return Results(study, ours, unreadable, read_sessions(results / "sessions.jsonl"),
+                   len(runs) - len(ours))
+
+
+def read_sessions(log: Path) -> list[dict[str, Any]]:
+    """The sessions of OUT/sessions.jsonl (none without it); a line that is not a whole
+    session (one cut off while written, or edited by hand) is not counted."""
+    try:
+        lines = log.read_text().splitlines()
+    except FileNotFoundError:
+        return []
+    except (OSError, UnicodeDecodeError) as err:
+        raise StudyError(f"{log} cannot be read: {err}") from None
     sessions = []
-    log = results / "sessions.jsonl"
-    if log.exists():
-        for line in log.read_text().splitlines():
-            try:
-                sessions.append(json.loads(line))
-            except ValueError:
-                continue  # a session cut off while writing its line: not counted
-    return Results(study, ours, unreadable, sessions, len(runs) - len(ours))
+    for line in lines:
+        try:
+            x = json.loads(line)
+        except ValueError:
+            continue
+        if _whole_session(x):
+            sessions.append(x)
+    return sessions
+
+
+def _whole_session(x: Any) -> bool:
+    """Whether a sessions.jsonl record has the fields :func:`sessions_text` reads."""
+    if not isinstance(x, dict) or not _number(x.get("wall_seconds")):
+        return False
+    load = x.get("load_average")
+    return _integer(x.get("executed", 0)) and _integer(x.get("workers", 0)) and (
+        not load or (isinstance(load, list) and _number(load[0])))
+
+
+def _text(where: str, value: Any) -> None:
+    if not isinstance(value, str):
+        raise StudyError(f"{where} must be a string, got {value!r}")
+
+
+def _flags(where: str, value: Any) -> None:
+    if not isinstance(value, list) or not value or \
+            not all(isinstance(b, bool) for b in value):
+        raise StudyError(f"{where} must be a non-empty list of true/false, got {value!r}")
+
+
+def _number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and \
+        math.isfinite(value)
+
+
+def _integer(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+_CONDITION_FIELDS = {
+    "slug": lambda v: isinstance(v, str), "kind": lambda v: v in ("grid", "scenario"),
+    "loss": _number, "delay": _integer, "bursty": lambda v: isinstance(v, bool),
+    "window": lambda v: v is None or (isinstance(v, list) and len(v) == 2
+                                      and all(_integer(x) for x in v)),
+    "impairment": lambda v: isinstance(v, list)}
+"""The fields of each of study.json's conditions, and whether a value is one."""
+
+
+def _conditions(where: str, value: Any) -> None:
+    if not isinstance(value, list):
+        raise StudyError(f"{where} must be a list, got {value!r}")
+    for i, c in enumerate(value):
+        if not isinstance(c, dict):
+            raise StudyError(f"{where}[{i}] must be a table, got {c!r}")
+        for key, ok in _CONDITION_FIELDS.items():
+            if key not in c or not ok(c[key]):
+                raise StudyError(f"{where}[{i}] {key} is missing or invalid, got "
+                                 f"{c.get(key)!r}")
+
+
+_FIELDS = {
+    "config": _text,
+    "methods": lambda w, v: check_names(w, v, error=StudyError),
+    "references": lambda w, v: check_names(w, v, empty=True, error=StudyError),
+    "envs": lambda w, v: check_names(w, v, error=StudyError),
+    "episodes": lambda w, v: check_int(w, v, 1, 10**9, StudyError),
+    "seed": lambda w, v: check_int(w, v, 0, 2**62, StudyError),
+    "steps": lambda w, v: check_int(w, v, 1, 10**9, StudyError),
+    "loss": lambda w, v: check_numbers(w, v, 0.0, 1.0, False, StudyError),
+    "delay": lambda w, v: check_numbers(w, v, 0, 10**9, True, StudyError),
+    "bursty": _flags,
+    "burst_length": lambda w, v: check_int(w, v, 1, 10**9, StudyError),
+    "scenarios": lambda w, v: check_names(w, v, empty=True, error=StudyError),
+    "conditions": _conditions,
+}
+"""The fields of study.json's ``study`` that the report reads, and their checks."""
+
+
+def check_study_fields(study: Any, manifest: Path) -> None:
+    """Refuse a study.json whose ``study`` lacks a field the report reads, or has one of the
+    wrong type (a hand-edited file), naming the field."""
+    if not isinstance(study, dict):
+        raise StudyError(f"{manifest} is not a study manifest: 'study' is not a table")
+    for name, check in _FIELDS.items():
+        where = f"{manifest}: study {name}"
+        if name not in study:
+            raise StudyError(f"{where} is missing")
+        check(where, study[name])
 
 
 def partial_text(res: Results) -> list[str]:
@@ -252,6 +344,13 @@ def _panels(n: int, rows: int = 1, height: float = 3.6):
     return fig, axes
 
 
+def _legend(ax, **style: Any) -> None:
+    """The legend of ``ax``, if anything drawn on it has a label (a study without the cells
+    of a figure draws none)."""
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(**style)
+
+
 def _band(ax, x, samples: list[np.ndarray], colour: str, style: str, label: str,
           scale: float = 100.0) -> None:
     keep = [(xi, s) for xi, s in zip(x, samples, strict=True) if len(s)]
@@ -300,7 +399,7 @@ def figure_final_vs(res: Results, axis: str, path: Path) -> None:
         ax.set_ylim(0, 100)
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("final exploration rate R(T) (%)")
-    axes[0][0].legend(fontsize=7, title="median; band: IQR", title_fontsize=7)
+    _legend(axes[0][0], fontsize=7, title="median; band: IQR", title_fontsize=7)
     fig.tight_layout()
     save_figure(fig, path)
 
@@ -319,13 +418,14 @@ def figure_t50_vs_loss(res: Results, path: Path) -> None:
                 _band(ax, s["loss"], samples, method_colour(m), "--" if bursty else "-",
                       f"Method {m}" + (" bursts" if bursty else " i.i.d."), scale=1.0)
         ax.axhline(steps, color="grey", linewidth=0.8, linestyle=":")
-        ax.text(0.0, steps, " end of episode (above: not reached)", fontsize=7, va="bottom")
+        ax.text(0.01, steps, " end of episode (above: not reached)", fontsize=7, va="bottom",
+                transform=ax.get_yaxis_transform())  # x in axes, y in data coordinates
         ax.set_title(f"Environment {env}")
         ax.set_xlabel("loss rate")
         ax.set_ylim(0, steps * 1.08)
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("steps to R = 50 %")
-    axes[0][0].legend(fontsize=7, title="median; band: IQR", title_fontsize=7)
+    _legend(axes[0][0], fontsize=7, title="median; band: IQR", title_fontsize=7)
     fig.tight_layout()
     save_figure(fig, path)
 
@@ -346,7 +446,7 @@ def figure_events_vs_loss(res: Results, path: Path) -> None:
         ax.set_xlabel("loss rate")
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("per episode (mean)")
-    axes[0][0].legend(fontsize=7)
+    _legend(axes[0][0], fontsize=7)
     fig.tight_layout()
     save_figure(fig, path)
 
@@ -418,7 +518,7 @@ def figure_scenarios(res: Results, path: Path) -> None:
         ax.set_title(f"Environment {env}")
         ax.grid(axis="y", alpha=0.3)
     axes[0][0].set_ylabel("final exploration rate R(T) (%): median, IQR")
-    axes[0][0].legend(fontsize=7)
+    _legend(axes[0][0], fontsize=7)
     fig.tight_layout()
     save_figure(fig, path)
 
@@ -716,11 +816,32 @@ def draw_figures(res: Results, pairs: dict[tuple[str, str, str], dict[str, list[
     return drawn
 
 
+def check_report_path(out: Path) -> None:
+    """Refuse a report path that cannot be written, before anything runs: a directory, a
+    path under a regular file, no suffix (its figures' folder, ``out`` without its suffix,
+    would be the report itself) or a figures' folder that is a file."""
+    out = Path(out)
+    figs = out.with_suffix("")
+    if out.is_dir():
+        raise StudyError(f"{out} is a directory: name the report's file, e.g. "
+                         f"{out / DEFAULT_REPORT.name}")
+    above = next((p for p in out.parents if p.exists()), None)
+    if above is not None and not above.is_dir():
+        raise StudyError(f"{above} is not a directory, so {out} cannot be written")
+    if figs == out:
+        raise StudyError(f"{out} has no suffix: its figures go to the folder {out} without "
+                         f"its suffix, which would be the report itself; name it e.g. {out}.md")
+    if figs.exists() and not figs.is_dir():
+        raise StudyError(f"{figs} is not a directory: the figures of {out} go to a folder of "
+                         f"that name")
+
+
 def write_report(results: Path, out: Path = DEFAULT_REPORT) -> Path:
     """Write the report of the study in ``results`` to ``out`` (figures in ``out``'s stem
-    folder beside it); returns ``out``."""
-    res = load_results(Path(results))
+    folder beside it; :func:`check_report_path` first); returns ``out``."""
     out = Path(out)
+    check_report_path(out)
+    res = load_results(Path(results))
     figs = out.with_suffix("")
     s = res.study
     pairs = all_comparisons(res)

@@ -28,10 +28,14 @@ count per step, the events) and the partition measures of every scenario window
 (:func:`partition_measures`). ``swarmrt report`` turns them into docs/study.md
 (:mod:`swarmrt.runtime.lab.report`).
 
-Resuming: a run whose file exists with the same config hash is not run again; a changed cell
-config into the same OUT is an error (its runs would not compare with those there), and so is
-changed code (:func:`~swarmrt.runtime.lab.manifest.code_fingerprint` of the sim, agents,
-runners and radio, in study.json).
+Resuming: a run whose file is whole (:func:`read_study_run`, the rule the report reads by)
+with the same config hash is not run again; one that is not is named on stderr and run again.
+A changed cell config into the same OUT is an error (its runs would not compare with those
+there), and so is changed code (:func:`~swarmrt.runtime.lab.manifest.code_fingerprint` of the
+sim, agents, runners and radio, in study.json). A study with two cells of one name (grid losses
+that print alike, a scenario named as a grid cell: :func:`check_condition_names`) or two
+environments of one file name is refused before anything runs: their runs would overwrite
+each other's.
 ``--estimate`` times one batch of each cost class (the unimpaired cells and references to the
 end, the others for a prefix of the steps scaled by their unimpaired cell's profile) and
 extrapolates the sweep's time (:func:`estimate_sweep`).
@@ -63,25 +67,34 @@ from swarmrt.runtime.config import (
 )
 from swarmrt.runtime.episode.record import EpisodeRecord
 from swarmrt.runtime.files import write_atomic
-from swarmrt.runtime.lab.checks import check_int, check_names, env_label
+from swarmrt.runtime.lab.checks import (
+    check_envs,
+    check_int,
+    check_names,
+    check_numbers,
+    env_label,  # noqa: F401 (the lab's one, re-exported)
+)
 from swarmrt.runtime.lab.experiment import (
     RunProgress,
-    _execute,
     _finished,
     batch_size,
     config_hash,
     env_slug,
+    execute,
     hashed_config,
+    read_run,
     run_slug,
     split_runs,
     step_batch,
 )
 from swarmrt.runtime.lab.manifest import code_fingerprint, record_entries, recorded_entries
-from swarmrt.sim.maps import MapError, resolve_env
+from swarmrt.sim.maps import resolve_env
 
 REFERENCES = ("random", *BASELINES)
 """Methods a study may run as unimpaired reference lines."""
 DEFAULT_BURST_LENGTH = 10
+DEFAULT_FRACTION = 0.1
+"""The share of an episode's steps ``--estimate`` times for the impaired classes."""
 _STUDY_KEYS = ("methods", "envs", "episodes", "seed", "out", "steps", "batch", "references",
                "grid", "scenario")
 _GRID_KEYS = ("loss", "delay", "bursty", "burst_length")
@@ -114,8 +127,14 @@ class Condition:
 
     @property
     def timelines(self) -> bool:
-        """Whether its runs keep timelines (the unimpaired cells and the scenarios)."""
-        return self.kind != "grid" or self.slug == CLEAN
+        """Whether its runs keep timelines (:func:`keeps_timelines`)."""
+        return keeps_timelines(self.kind, self.slug)
+
+
+def keeps_timelines(kind: str, slug: str) -> bool:
+    """Whether the runs of a condition keep timelines: the unimpaired cells (the grid's
+    clean one and the references) and the scenarios."""
+    return kind != "grid" or slug == CLEAN
 
 
 @dataclass(frozen=True)
@@ -259,15 +278,7 @@ def _names(where: str, value: Any, allowed: tuple[str, ...] | None = None,
 
 
 def _numbers(where: str, value: Any, lo: float, hi: float, integer: bool) -> tuple:
-    kinds = (int,) if integer else (int, float)
-    if not isinstance(value, list) or not value or any(
-            isinstance(v, bool) or not isinstance(v, kinds) or not lo <= v <= hi for v in value):
-        what = "integers" if integer else "numbers"
-        raise StudyError(f"{where} must be a non-empty list of {what} in [{lo}, {hi}], got "
-                         f"{value!r}")
-    if len(set(value)) != len(value):
-        raise StudyError(f"{where} lists a value twice: {value}")
-    return tuple(value if integer else (float(v) for v in value))
+    return check_numbers(where, value, lo, hi, integer, StudyError)
 
 
 def _grid(data: Any) -> dict[str, Any]:
@@ -353,12 +364,7 @@ def study_from_dict(data: dict[str, Any], source: Path, episodes: int | None = N
         only = None
     references = _names("[study] references", study.get("references", []), REFERENCES,
                         empty=True)
-    envs = tuple(env_label(e) for e in _names("[study] envs", study["envs"]))
-    for env in envs:
-        try:
-            resolve_env(env)
-        except (MapError, OSError) as err:
-            raise StudyError(f"[study] envs: {err}") from None
+    envs = check_envs("[study] envs", study["envs"], StudyError)
     n_episodes = _int("[study] episodes", study["episodes"] if episodes is None else episodes,
                       1, 100_000)
     sections = {k: v for k, v in data.items() if k != "study"}
@@ -377,15 +383,38 @@ def study_from_dict(data: dict[str, Any], source: Path, episodes: int | None = N
     out_value = study.get("out", f"results/{source.stem}")
     if not isinstance(out_value, str) or not out_value.strip():
         raise StudyError(f"[study] out must be a non-empty path, got {out_value!r}")
-    return Study(source=source, methods=methods, references=references, envs=envs,
-                 episodes=n_episodes,
-                 seed=_int("[study] seed", study.get("seed", 1000), 0, 2**62),
-                 steps=n_steps, batch=_int("[study] batch", study.get("batch", 20), 1, 4096),
-                 out=Path(out) if out is not None else Path(out_value),
-                 loss=grid["loss"], delay=grid["delay"], bursty=grid["bursty"],
-                 burst_length=grid["burst_length"],
-                 scenarios=_scenarios(study.get("scenario", []), source.parent),
-                 sections=sections, only=only)
+    result = Study(source=source, methods=methods, references=references, envs=envs,
+                   episodes=n_episodes,
+                   seed=_int("[study] seed", study.get("seed", 1000), 0, 2**62),
+                   steps=n_steps, batch=_int("[study] batch", study.get("batch", 20), 1, 4096),
+                   out=Path(out) if out is not None else Path(out_value),
+                   loss=grid["loss"], delay=grid["delay"], bursty=grid["bursty"],
+                   burst_length=grid["burst_length"],
+                   scenarios=_scenarios(study.get("scenario", []), source.parent),
+                   sections=sections, only=only)
+    check_condition_names(result.conditions())
+    return result
+
+
+def _what(c: Condition) -> str:
+    """A condition as its config gives it."""
+    if c.kind == "scenario":
+        return f"[[study.scenario]] {c.slug!r}"
+    kind = ", bursts" if c.bursty else ", i.i.d." if c.loss > 0 else ""
+    return f"the grid's loss {c.loss!r}, delay {c.delay}{kind}"
+
+
+def check_condition_names(conditions: list[Condition]) -> None:
+    """Refuse two conditions of one name: their runs would overwrite each other's files
+    (grid losses that print alike, ``0.1`` and ``0.1000001``; a scenario named as a grid
+    cell)."""
+    seen: dict[str, Condition] = {}
+    for c in conditions:
+        if c.slug in seen:
+            raise StudyError(f"{_what(seen[c.slug])} and {_what(c)} give the same cell name "
+                             f"{c.slug!r}, so their runs would overwrite each other's; "
+                             f"change one of them")
+        seen[c.slug] = c
 
 
 def load_study(path: str | Path, episodes: int | None = None, steps: int | None = None,
@@ -484,6 +513,27 @@ class StudyTask:
     windows: dict[str, tuple[int, int]]
     runs_dir: str
 
+    def stems(self) -> list[str]:
+        """The file stems of its runs (in ``runs_dir``)."""
+        return [run_slug(self.cell.env, self.cell.method, seed) for seed in self.seeds]
+
+
+RUN_KEYS = ("condition", "env", "method", "seed", "config_hash", "result")
+"""The keys of every study run file (:func:`run_document`) that the report reads."""
+TIMELINE_KEYS = ("timeline", "partition")
+"""And of a run that keeps its timelines (:attr:`Condition.timelines`)."""
+
+
+def run_keys(timelines: bool) -> tuple[str, ...]:
+    """The keys a whole study run file has."""
+    return RUN_KEYS + (TIMELINE_KEYS if timelines else ())
+
+
+def read_study_run(path: Path, timelines: bool) -> tuple[dict[str, Any] | None, str]:
+    """A study's run file and "", or None and why it is not a whole run: the one rule by
+    which ``swarmrt study`` counts a run as done and ``swarmrt report`` reads it."""
+    return read_run(path, run_keys(timelines))
+
 
 def run_study_task(task: StudyTask, progress: Callable[[int, int], None] | None = None
                    ) -> list[str]:
@@ -532,8 +582,10 @@ def describe(study: Study) -> dict[str, Any]:
             "scenarios": [name for name, _ in study.scenarios]}
 
 
-def plan_study(study: Study, workers: int) -> tuple[list[StudyTask], int]:
-    """The tasks still to run and the number of runs already finished (checks OUT first)."""
+def plan_study(study: Study, workers: int, stream=None) -> tuple[list[StudyTask], int]:
+    """The tasks still to run and the number of runs already finished (checks OUT first); a
+    run file that is not whole (:func:`read_study_run`) is named on ``stream`` (default
+    stderr) and run again."""
     configs = [(cell, study.run_config(cell)) for cell in study.run_cells()]
     hashes = {cell.label: (config_hash(cfg), hashed_config(cfg)) for cell, cfg in configs}
     study.out.mkdir(parents=True, exist_ok=True)
@@ -546,7 +598,8 @@ def plan_study(study: Study, workers: int) -> tuple[list[StudyTask], int]:
         pending = []
         for k, seed in enumerate(study.seeds()):
             path = runs_dir / f"{run_slug(cell.env, cell.method, seed)}.json"
-            if _finished(path, h, study.out, cell.label):
+            if _finished(path, h, study.out, cell.label, run_keys(cell.condition.timelines),
+                         stream):
                 done += 1
             else:
                 pending.append((k, seed))
@@ -576,10 +629,10 @@ def run_study(config_path: str | Path, out: Path | None = None, workers: int | N
     if workers < 1:
         raise StudyError(f"--workers must be at least 1, got {workers}")
     started = time.perf_counter()
-    tasks, done = plan_study(study, workers)
+    stream = progress_stream if progress_stream is not None else sys.stderr
+    tasks, done = plan_study(study, workers, stream)
     total = len(study.run_cells()) * study.episodes
     executed = sum(len(t.seeds) for t in tasks)
-    stream = progress_stream if progress_stream is not None else sys.stderr
     now = "" if study.only is None else \
         f" (--methods {','.join(study.only)} of {', '.join(study.methods)})"
     print(f"study {study.source}: {total} runs{now} ({len(study.conditions())} conditions x "
@@ -591,7 +644,7 @@ def run_study(config_path: str | Path, out: Path | None = None, workers: int | N
         bar = RunProgress(total, done, sum(len(t.seeds) * t.steps for t in tasks), stream,
                           desc="study")
         try:
-            _execute(tasks, workers, bar, run_study_task)
+            execute(tasks, workers, bar, study.out, total, done, run_study_task, RUN_KEYS)
         finally:
             bar.close()
     wall = time.perf_counter() - started
@@ -644,7 +697,19 @@ def _timed(cfg: RunConfig, env: str, seeds: list[int], steps: int, mark: int
     return at_mark, time.perf_counter() - started
 
 
-def estimate_sweep(study: Study, workers: int = 2, fraction: float = 0.1,
+def check_fraction(fraction: float | None, estimate: bool) -> float:
+    """``--fraction`` (None: :data:`DEFAULT_FRACTION`), which only ``--estimate`` reads."""
+    if fraction is None:
+        return DEFAULT_FRACTION
+    if not estimate:
+        raise StudyError(f"--fraction {fraction} is the share of the steps --estimate times; "
+                         "it does nothing without --estimate")
+    if not 0.0 < fraction <= 1.0:
+        raise StudyError(f"--estimate fraction must be in (0, 1], got {fraction}")
+    return fraction
+
+
+def estimate_sweep(study: Study, workers: int = 2, fraction: float = DEFAULT_FRACTION,
                    stream=None) -> dict[str, Any]:
     """How long every run of the study takes on ``workers`` cores, timed on this machine.
 
@@ -656,8 +721,7 @@ def estimate_sweep(study: Study, workers: int = 2, fraction: float = 0.1,
     prefix time. The references (no swarms) are timed to the end. The total assumes each
     worker gets a core; what the machine's other load takes is in the rates measured here.
     """
-    if not 0.0 < fraction <= 1.0:
-        raise StudyError(f"--estimate fraction must be in (0, 1], got {fraction}")
+    fraction = check_fraction(fraction, estimate=True)
     if workers < 1:
         raise StudyError(f"--workers must be at least 1, got {workers}")
     stream = stream if stream is not None else sys.stderr
