@@ -16,8 +16,9 @@ Sections and their fields are the dataclasses of the levels (documented there):
 A method (``A``, ``B``, ``C``, ``random``, or a reference method ``levy`` / ``frontier``) is
 a preset applied before the file's own values, so a config can say ``method = "B"`` and still
 override any threshold. The reference methods have no agents and no radio: they run in mode
-fast only. Unknown sections or keys, wrong types and out-of-range values are errors that name
-the key.
+fast only. They and ``random`` (robots that walk alone) send no radio messages, so their
+configs take no ``[[impairment]]``. Unknown sections or keys, wrong types and out-of-range
+values are errors that name the key.
 """
 
 from __future__ import annotations
@@ -135,12 +136,22 @@ class RunConfig:
 
 _SECTIONS = {f.name: f for f in fields(RunConfig)}
 
+MAX_STEPS = 10_000_000
+"""The longest episode ([run] steps): bounds any count of steps."""
+MAX_BATCH = 4096
+"""Most worlds one batched runner steps together (the bound of [experiment] batch; swarmrt
+calibrate runs all its episodes in one): each world costs ~120 kB (Environment A, 20 robots)
+plus 1 byte per map cell, and 36 bytes per step it records, so 4096 of them take ~0.5 GB."""
+MAX_BATCH_CELLS = 1_000_000_000
+"""Most world-cells (worlds x map cells) one batched runner holds: the explored cells of its
+worlds take a byte each, 1 GB (4096 worlds of Environment C take 0.13 GB, 250 of a map of
+sim.maps.MAX_MAP_CELLS all of it)."""
+
 # Bounds per (section, key): inclusive (lo, hi); None = unbounded on that side. A seed stays
 # below 2**62, as the experiment's and the study's do, so that seed + k (calibration episodes,
 # batched worlds) still fits the int64 the kernels count with (2**63 passed and crashed).
-_STEPS = 10_000_000  # the longest episode ([run] steps): bounds any count of steps
 _BOUNDS: dict[tuple[str, str], tuple[float | None, float | None]] = {
-    ("run", "robots"): (1, 500), ("run", "steps"): (1, _STEPS), ("run", "seed"): (0, 2**62),
+    ("run", "robots"): (1, 500), ("run", "steps"): (1, MAX_STEPS), ("run", "seed"): (0, 2**62),
     ("robot", "radius"): (0.005, 1.0), ("robot", "max_speed"): (0.0, 10.0),
     ("robot", "max_turn_rate"): (0.0, 100.0), ("robot", "dt"): (1e-3, 10.0),
     ("robot", "slip"): (0.0, 1.0),
@@ -162,19 +173,21 @@ _BOUNDS: dict[tuple[str, str], tuple[float | None, float | None]] = {
     ("individual", "pdc_cohesion_gain"): (0.0, 1e6),
     ("individual", "return_spread"): (0.0, math.pi), ("individual", "path_length"): (0.0, 10.0),
     ("individual", "path_width"): (0.0, 10.0), ("individual", "member_margin"): (0.0, 10.0),
-    ("individual", "yield_wait"): (0, _STEPS), ("individual", "leader_patience"): (0, _STEPS),
-    ("individual", "uwb_patience"): (0, _STEPS), ("individual", "radio_patience"): (0, _STEPS),
+    ("individual", "yield_wait"): (0, MAX_STEPS),
+    ("individual", "leader_patience"): (0, MAX_STEPS),
+    ("individual", "uwb_patience"): (0, MAX_STEPS),
+    ("individual", "radio_patience"): (0, MAX_STEPS),
     ("swarm", "hit_range"): (0.0, 100.0), ("swarm", "min_evidence"): (0.0, 1.0),
     ("swarm", "gather_factor"): (0.0, 100.0), ("swarm", "gather_fraction"): (0.0, 1.0),
-    ("swarm", "max_hold"): (0, _STEPS), ("swarm", "leader_leg"): (0.0, 10.0),
+    ("swarm", "max_hold"): (0, MAX_STEPS), ("swarm", "leader_leg"): (0.0, 10.0),
     ("swarm", "core_fraction"): (0.0, 10.0), ("swarm", "member_hit_margin"): (0.0, 10.0),
     ("swarm", "trail_length"): (0.0, 100.0),
     ("system", "alpha"): (-100.0, 100.0), ("system", "beta"): (-100.0, 100.0),
     ("system", "gamma"): (-100.0, 100.0), ("system", "good_score"): (-300.0, 300.0),
     ("system", "open_score"): (0.0, 1.0), ("system", "back_cone"): (0.0, math.pi),
-    ("system", "dead_end_steps"): (1, _STEPS), ("system", "cooldown"): (0, _STEPS),
-    ("system", "contact_range"): (0.0, 1000.0), ("system", "contact_memory"): (0, _STEPS),
-    ("system", "lost_after"): (1, _STEPS), ("system", "swarm_agents"): (0, 256),
+    ("system", "dead_end_steps"): (1, MAX_STEPS), ("system", "cooldown"): (0, MAX_STEPS),
+    ("system", "contact_range"): (0.0, 1000.0), ("system", "contact_memory"): (0, MAX_STEPS),
+    ("system", "lost_after"): (1, MAX_STEPS), ("system", "swarm_agents"): (0, 256),
     ("telemetry", "decimation"): (1, 100_000),
     ("runtime", "step_timeout"): (0.01, 3600.0), ("runtime", "ready_timeout"): (0.1, 3600.0),
     ("runtime", "checkpoint_every"): (1, 10_000_000),
@@ -280,9 +293,14 @@ def from_dict(data: dict[str, Any], base: RunConfig | None = None) -> RunConfig:
 
 
 def _check_radio(cfg: RunConfig) -> None:
-    """The geometry radio's link table (agents x places) must fit in the sim's clock."""
+    """Radio rules need a method with a radio; the geometry radio's link table (agents x
+    places) must fit in the sim's clock."""
     from swarmrt.runtime.bus.messages import MAX_LINKS
 
+    if cfg.impairment and not cfg.formation:
+        raise ConfigError(f"[[impairment]] with [run] method = {cfg.run.method!r}: it has no "
+                          "radio for the rules to impair (random, levy and frontier send no "
+                          "radio messages); remove [[impairment]] or use method A, B or C")
     if any("geometry" in r for r in cfg.impairment):
         size = (1 + cfg.system.swarm_agents) * (cfg.run.robots + 1)
         if size > MAX_LINKS:

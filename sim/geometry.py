@@ -49,24 +49,37 @@ class BlockedField:
 
 
 def blocked_field(occupied: np.ndarray, resolution: float, radius: float) -> BlockedField:
-    """Precompute the :class:`BlockedField` of a map for robots of ``radius`` metres."""
+    """Precompute the :class:`BlockedField` of a map for robots of ``radius`` metres.
+
+    One pass per fine sample position within a cell (FINE_PER_CELL ** 2 of them), each over
+    arrays of the map's shape: the same values as one pass over the whole fine grid, at
+    about 50 bytes per map cell instead of 2 kB (a 3000 x 3000 map needed 16 GB)."""
     fine = resolution / FINE_PER_CELL
-    half_diag = fine * np.sqrt(0.5)
-    reach = radius + half_diag
+    reach = radius + fine * np.sqrt(0.5)
     pad = int(np.ceil(reach / resolution)) + 1
     padded = np.pad(occupied, pad, constant_values=True)
     rows, cols = occupied.shape
-    fi, fj = np.mgrid[0 : rows * FINE_PER_CELL, 0 : cols * FINE_PER_CELL]
-    px = (fj + 0.5) * fine
-    py = (fi + 0.5) * fine
-    cell_r = fi // FINE_PER_CELL
-    cell_c = fj // FINE_PER_CELL
-    clearance = np.full(px.shape, np.inf)
+    blocked = np.empty((rows * FINE_PER_CELL, cols * FINE_PER_CELL), dtype=bool)
+    cell_r, cell_c = np.ogrid[0:rows, 0:cols]
+    for a in range(FINE_PER_CELL):
+        py = (cell_r * FINE_PER_CELL + a + 0.5) * fine
+        for b in range(FINE_PER_CELL):
+            px = (cell_c * FINE_PER_CELL + b + 0.5) * fine
+            clearance = _clearance(padded, pad, px, py, resolution)
+            blocked[a::FINE_PER_CELL, b::FINE_PER_CELL] = clearance < reach
+    return BlockedField(blocked=blocked, fine=fine)
+
+
+def _clearance(padded: np.ndarray, pad: int, px: np.ndarray, py: np.ndarray,
+               resolution: float) -> np.ndarray:
+    """Distance from one sample point per cell, (px[c], py[r]), to the nearest obstacle
+    cell within ``pad`` cells of it (inf if none); ``padded`` is the map padded by ``pad``."""
+    rows, cols = padded.shape[0] - 2 * pad, padded.shape[1] - 2 * pad
+    cell_r, cell_c = np.ogrid[0:rows, 0:cols]
+    clearance = np.full((rows, cols), np.inf)
     for dr in range(-pad, pad + 1):
         for dc in range(-pad, pad + 1):
-            r = cell_r + dr
-            c = cell_c + dc
-            occ = padded[r + pad, c + pad]
-            d = distance_to_cells(px, py, c, r, resolution)
+            occ = padded[pad + dr : pad + dr + rows, pad + dc : pad + dc + cols]
+            d = distance_to_cells(px, py, cell_c + dc, cell_r + dr, resolution)
             np.minimum(clearance, np.where(occ, d, np.inf), out=clearance)
-    return BlockedField(blocked=clearance < reach, fine=fine)
+    return clearance

@@ -20,7 +20,11 @@ from __future__ import annotations
 import functools
 import io
 import json
+import logging
 import math
+import re
+import struct
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -36,9 +40,12 @@ if TYPE_CHECKING:  # PIL and PyYAML load only with a map file: a robot process n
 __all__ = [
     "BUILTIN_NAMES",
     "DEFAULT_RESOLUTION",
+    "MAX_MAP_CELLS",
+    "MAX_PICTURE_PIXELS",
     "GridMap",
     "MapError",
     "builtin_map",
+    "check_map_size",
     "generate_cave",
     "load_map",
     "resolve_env",
@@ -59,10 +66,42 @@ C_SEED = 39
 FREE_RGB, UNEXPLORED_RGB, OBSTACLE_RGB, START_RGB = (255,) * 3, (200,) * 3, (0,) * 3, (255, 64, 255)
 #: ROS map_server defaults (the values ``map_saver`` writes).
 ROS_OCCUPIED_THRESH, ROS_FREE_THRESH = 0.65, 0.196
+#: The keys of a ROS map YAML that ``load_map`` reads (``start`` and ``name`` are swarmrt's).
+ROS_KEYS = ("image", "resolution", "origin", "negate", "occupied_thresh", "free_thresh", "mode",
+            "start", "name")
+#: yaml-cpp (map_server's parser) reads these as booleans; PyYAML leaves them strings.
+YAML_CPP_FLAGS = {"y": True, "Y": True, "n": False, "N": False}
+
+MAX_MAP_CELLS = 4_000_000
+"""Most cells a map may have (2000 x 2000: 100 m x 100 m at 0.05 m per cell), checked when a
+map is loaded (before its image is decoded), generated or built.
+
+Measured: one episode costs about 200 bytes per map cell (blocked_field's fine grid, 16 B kept
+and ~50 B while built; the clearance, 8 B, and its distance transform, ~35 B while built; the
+explored cells, 1 B per world; the images read and written), so a map of this size takes about
+1 GB and half a minute before its first step; each further world of a batch adds 1 B a cell
+(its explored cells). Environment C has 32 000 cells."""
+MAX_PICTURE_PIXELS = 1024 * 1024 * 1024 // 4 // 3
+"""Most pixels of a picture ``save_png`` writes (89 478 485, about 270 MB of RGB): Pillow's
+``Image.MAX_IMAGE_PIXELS``, above which it warns of a decompression bomb when reading one."""
+
+_log = logging.getLogger(__name__)
 
 
 class MapError(ValueError):
     """A map that cannot be built or loaded; the message names the map or file and the fault."""
+
+
+def check_map_size(rows: int, cols: int) -> None:
+    """Refuse a map of more than ``MAX_MAP_CELLS`` cells.
+
+    Raises:
+        MapError: naming the size and the limit (without the map's name; the caller adds it).
+    """
+    if rows * cols > MAX_MAP_CELLS:
+        raise MapError(f"{rows} x {cols} = {rows * cols:,} cells is more than a map may have "
+                       f"(MAX_MAP_CELLS = {MAX_MAP_CELLS:,}; a run needs about 200 bytes a "
+                       "cell)")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -190,6 +229,7 @@ def _validated(
         raise MapError(f"occupied must be a numpy bool array, got {kind}")
     if occupied.ndim != 2 or occupied.size == 0:
         raise MapError(f"occupied must be a non-empty 2-D array, got shape {occupied.shape}")
+    check_map_size(*occupied.shape)
     if isinstance(resolution, bool) or not isinstance(resolution, int | float | np.number):
         raise MapError(f"resolution must be a number of metres per cell, got {resolution!r}")
     res = float(resolution)
@@ -397,11 +437,16 @@ def generate_cave(
     """
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
         raise MapError(f"cave seed must be a non-negative integer, got {seed!r}")
-    if not (width_m >= 3.0 and height_m >= 3.0):
-        raise MapError(f"cave:{seed}: size must be at least 3 m x 3 m, got {width_m} x {height_m}")
+    if not (3.0 <= width_m < math.inf and 3.0 <= height_m < math.inf):
+        raise MapError(f"cave:{seed}: size must be finite and at least 3 m x 3 m, got "
+                       f"{width_m} x {height_m}")
     if not 0.0 < resolution <= 0.1:
         raise MapError(f"cave:{seed}: resolution must be in (0, 0.1] m, got {resolution}")
     rows, cols = round(height_m / resolution), round(width_m / resolution)
+    try:
+        check_map_size(rows, cols)
+    except MapError as err:
+        raise MapError(f"cave:{seed}: {err}") from None
     free, start = carve_cave(np.random.default_rng(int(seed)), rows, cols, resolution)
     probe = GridMap(f"cave:{seed}", ~free, resolution, start)
     return GridMap(probe.name, ~probe.explorable, resolution, start)
@@ -456,7 +501,8 @@ def load_map(path: str | Path, resolution: float | None = None) -> GridMap:
         resolution: Metres per pixel for plain images (default 0.05); a YAML sets its own.
 
     Raises:
-        MapError: naming the file and what is wrong with it.
+        MapError: naming the file and what is wrong with it, an image of more than
+            ``MAX_MAP_CELLS`` pixels among them (refused before it is decoded).
     """
     path = Path(path)
     suffix = path.suffix.lower()
@@ -493,17 +539,16 @@ def _load_ros(path: Path) -> GridMap:
     except UnicodeDecodeError:
         raise MapError(f"{path}: not a text YAML file") from None
     keys = parse_ros_yaml(text, path)
+    _warn_unknown_keys(keys, path)
     get = _Keys(keys, path)
     image = get.text("image")
     resolution = get.number("resolution")
     if resolution <= 0:
         raise MapError(f"{path}: resolution must be > 0 metres per pixel, got {resolution}")
     origin = get.numbers("origin", 3, default=(0.0, 0.0, 0.0))
-    negate = get.number("negate", default=0.0)
+    negate = get.flag("negate", default=False)
     occupied_thresh = get.number("occupied_thresh", default=ROS_OCCUPIED_THRESH)
     free_thresh = get.number("free_thresh", default=ROS_FREE_THRESH)
-    if negate not in (0.0, 1.0):
-        raise MapError(f"{path}: negate must be 0 or 1, got {negate}")
     if not 0.0 <= free_thresh <= occupied_thresh <= 1.0:
         raise MapError(
             f"{path}: need 0 <= free_thresh <= occupied_thresh <= 1, "
@@ -512,7 +557,7 @@ def _load_ros(path: Path) -> GridMap:
     if mode not in ("trinary", "scale", "raw"):
         raise MapError(f"{path}: mode must be trinary, scale or raw, got {mode!r}")
     levels, maxval = _read_levels(path.parent / image, path)
-    free = _ros_free(levels, maxval, bool(negate), free_thresh, mode)
+    free = _ros_free(levels, maxval, negate, free_thresh, mode)
     start = get.numbers("start", 2, default=None)
     local = None if start is None else _to_grid_frame(start, origin)
     return _grid_from(path, get.text("name", default=path.stem), np.flipud(~free),
@@ -544,6 +589,34 @@ def _to_grid_frame(point: tuple[float, ...], origin: tuple[float, ...]) -> tuple
     return cos * dx + sin * dy, -sin * dx + cos * dy
 
 
+def _warn_unknown_keys(keys: dict[str, object], path: Path) -> None:
+    """Log one warning naming the keys ``load_map`` does not read (map_server ignores them)."""
+    unknown = [key for key in keys if key not in ROS_KEYS]
+    if unknown:
+        _log.warning("%s: ignoring unknown key%s %s (a ROS map YAML has %s)", path,
+                     "s" if len(unknown) > 1 else "", ", ".join(map(repr, unknown)),
+                     ", ".join(ROS_KEYS))
+
+
+_DECIMAL = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
+
+
+def _yaml_number(value: object) -> float | None:
+    """A YAML value as map_server (yaml-cpp) reads a number, or None if it is none.
+
+    An int or float, or a string that is a decimal number: YAML 1.1, and so PyYAML, reads
+    ``5e-2`` (no dot) as a string, yaml-cpp as 0.05. Only finite values count."""
+    if isinstance(value, str) and _DECIMAL.fullmatch(value.strip()):
+        value = float(value)
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return None
+    try:
+        number = float(value)
+    except OverflowError:  # an int of hundreds of digits
+        return None
+    return number if math.isfinite(number) else None
+
+
 class _Keys:
     """Typed access to the parsed YAML keys, with errors naming the file."""
 
@@ -569,24 +642,33 @@ class _Keys:
 
     def number(self, key: str, default: object = _MISSING) -> float:
         value = self._raw(key, default)
-        if isinstance(value, bool):
-            value = float(value)
-        if not isinstance(value, int | float) or not math.isfinite(value):
+        number = _yaml_number(value)
+        if number is None:
             raise MapError(f"{self.path}: {key} must be a number, got {value!r}")
-        return float(value)
+        return number
+
+    def flag(self, key: str, default: object = _MISSING) -> bool:
+        """0 or 1, or a boolean as yaml-cpp reads one (true/false, yes/no, on/off, y/n)."""
+        value = self._raw(key, default)
+        if isinstance(value, str) and value in YAML_CPP_FLAGS:
+            return YAML_CPP_FLAGS[value]
+        if isinstance(value, bool):
+            return value
+        number = _yaml_number(value)
+        if number not in (0.0, 1.0):
+            raise MapError(f"{self.path}: {key} must be 0 or 1 (or true/false), got {value!r}")
+        return number == 1.0
 
     def numbers(self, key: str, n: int, default: object = _MISSING) -> tuple[float, ...] | None:
         value = self._raw(key, default)
         if value is default:
             return value  # type: ignore[return-value]
-        ok = isinstance(value, list) and len(value) == n and all(
-            isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
-            for v in value)
-        if not ok:
+        numbers = [_yaml_number(v) for v in value] if isinstance(value, list) else []
+        if len(numbers) != n or None in numbers:
             example = ", ".join(["0.0"] * n)
             raise MapError(f"{self.path}: {key} must be a list of {n} numbers like "
                            f"[{example}], got {value!r}")
-        return tuple(float(v) for v in value)  # type: ignore[union-attr]
+        return tuple(numbers)  # type: ignore[arg-type]
 
 
 @functools.cache
@@ -646,14 +728,38 @@ def _read_levels(image: Path, source: Path) -> tuple[np.ndarray, int]:
     from PIL import Image, UnidentifiedImageError
 
     try:
-        with Image.open(io.BytesIO(data)) as img:
+        with _open_image(data, where) as img:
             img.load()
             return _pil_levels(img, where)
+    except MapError:  # a ValueError, already naming the file
+        raise
+    except Image.DecompressionBombError:
+        raise MapError(f"{where}: image of more than {2 * Image.MAX_IMAGE_PIXELS:,} pixels "
+                       "(Pillow refuses it as a decompression bomb); a map has at most "
+                       f"MAX_MAP_CELLS = {MAX_MAP_CELLS:,} cells") from None
     except UnidentifiedImageError:
         raise MapError(f"{where}: not a readable image (not PNG, PGM or another format "
                        "Pillow knows)") from None
-    except (OSError, SyntaxError, ValueError) as err:
+    except (OSError, SyntaxError, ValueError, EOFError, struct.error) as err:
         raise MapError(f"{where}: not a readable image ({err})") from None
+
+
+def _open_image(data: bytes, where: str) -> Image.Image:
+    """Pillow's lazy open (the header only) of an image file's bytes; refuses an image of
+    more than ``MAX_MAP_CELLS`` pixels before it is decoded. Pillow's warning about pictures of
+    1 to 2 times its ``MAX_IMAGE_PIXELS`` is not shown: those are refused here."""
+    from PIL import Image
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+        img = Image.open(io.BytesIO(data))
+    width, height = img.size
+    try:
+        check_map_size(height, width)
+    except MapError as err:
+        img.close()
+        raise MapError(f"{where}: {err}") from None
+    return img
 
 
 def _pil_levels(img: Image.Image, where: str) -> tuple[np.ndarray, int]:
@@ -717,10 +823,10 @@ def save_png(
         scale: Pixels per cell side.
 
     Raises:
-        MapError: if ``explored`` has the wrong shape or ``scale`` < 1.
+        MapError: if ``explored`` has the wrong shape, ``scale`` < 1 or the picture would have
+            more than ``MAX_PICTURE_PIXELS`` pixels.
     """
-    if scale < 1:
-        raise MapError(f"{path}: scale must be >= 1 pixel per cell, got {scale}")
+    _check_picture(grid, path, scale)
     rgb = np.empty((grid.rows, grid.cols, 3), dtype=np.uint8)
     rgb[:] = FREE_RGB
     if explored is not None:
@@ -742,6 +848,20 @@ def save_png(
     img.save(Path(path), format="PNG")
 
 
+def _check_picture(grid: GridMap, path: str | Path, scale: int) -> None:
+    """Refuse a scale below 1, or one that makes a picture of more than MAX_PICTURE_PIXELS."""
+    if scale < 1:
+        raise MapError(f"{path}: scale must be >= 1 pixel per cell, got {scale}")
+    pixels = grid.rows * grid.cols * scale * scale
+    if pixels > MAX_PICTURE_PIXELS:
+        largest = math.isqrt(MAX_PICTURE_PIXELS // (grid.rows * grid.cols))
+        raise MapError(
+            f"{path}: scale {scale} makes a picture of {grid.cols * scale} x {grid.rows * scale}"
+            f" = {pixels:,} pixels, more than {MAX_PICTURE_PIXELS:,} (Pillow's decompression-"
+            f"bomb limit for reading it back); use a scale of at most {largest} for map "
+            f"{grid.name!r}")
+
+
 def write_builtin_pngs(out_dir: str | Path, scale: int = 1) -> list[Path]:
     """Write A, B, C and the sample caves cave:1..3 as ``<name>.png`` (":" becomes "-").
 
@@ -751,12 +871,16 @@ def write_builtin_pngs(out_dir: str | Path, scale: int = 1) -> list[Path]:
 
     Returns:
         The files written, in the order A, B, C, cave-1, cave-2, cave-3.
+
+    Raises:
+        MapError: for a scale ``save_png`` refuses for any of them, before writing one.
     """
     out = Path(out_dir)
+    pictures = [(resolve_env(spec), out / f"{spec.replace(':', '-')}.png")
+                for spec in (*BUILTIN_NAMES, "cave:1", "cave:2", "cave:3")]
+    for grid, target in sorted(pictures, key=lambda picture: -picture[0].occupied.size):
+        _check_picture(grid, target, scale)  # the largest first: its bound is the one to use
     out.mkdir(parents=True, exist_ok=True)
-    written = []
-    for spec in (*BUILTIN_NAMES, "cave:1", "cave:2", "cave:3"):
-        target = out / f"{spec.replace(':', '-')}.png"
-        save_png(resolve_env(spec), target, scale=scale)
-        written.append(target)
-    return written
+    for grid, target in pictures:
+        save_png(grid, target, scale=scale)
+    return [target for _, target in pictures]

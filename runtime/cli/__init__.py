@@ -7,10 +7,10 @@ do``, never a traceback, and exit with a status that says whose they are:
 - 2: the command itself (bad arguments, a bad or unreadable config, map or file);
 - 1: the world it meets (no such run, a run that has ended, a router nobody answers at, a
   command the run refused or never answered, a run that failed, a compose project, container
-  or docker command that is not as the command needs);
-- 130: interrupted (Ctrl-C); ``run`` and ``up`` also take SIGTERM (143) and SIGHUP (129)
-  that way: the run stops, keeps its partial result and reaps its processes, and the one
-  line says what it kept.
+  or docker command that is not as the command needs, the machine's memory running out);
+- 130: interrupted (Ctrl-C), at any moment, before the command started too; ``run`` and
+  ``up`` also take SIGTERM (143) and SIGHUP (129) that way: the run stops, keeps its
+  partial result and reaps its processes, and the one line says what it kept.
 
 A traceback is left only to what is a bug.
 
@@ -27,9 +27,12 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
+import threading
 
-from swarmrt.runtime.cli import episodes, faults, keys, roles
+REDELIVER_AFTER = 0.01
+"""Seconds after which an interrupt swallowed in a callback from C is sent again."""
 
 
 class _Version(argparse.Action):
@@ -51,6 +54,10 @@ class _Version(argparse.Action):
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every subcommand."""
+    # imported here, inside main's handling of Ctrl-C: they bring numpy, the kernels and
+    # cryptography, a second or so in which an interrupt would otherwise print a traceback
+    from swarmrt.runtime.cli import episodes, faults, keys, roles
+
     parser = argparse.ArgumentParser(prog="swarmrt", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action=_Version)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -71,7 +78,60 @@ def _os_error(err: OSError) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``swarmrt`` console script."""
+    """Entry point of the ``swarmrt`` console script: one line, never a traceback, for an
+    interrupt (Ctrl-C) at any moment, even while the modules are still being imported."""
+    hook = _CallbackInterrupts()
+    sys.unraisablehook = hook
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:  # before the command ran: _main handles it after
+        return _interrupted(argv, signal.SIGINT, "before the command started")
+    except Exception:
+        if hook.signum is None:
+            raise  # a bug
+        return _interrupted(argv, hook.signum, "while numba compiled its kernels")
+    finally:
+        hook.close()
+
+
+class _CallbackInterrupts:
+    """``sys.unraisablehook`` while the command runs: Ctrl-C in a callback from C (numba's
+    compiler calls back into Python as it caches a kernel) is swallowed there, printed as
+    "Exception ignored", and the command went on, or numba failed with a traceback. This
+    notes the signal instead and sends it again a moment later, from a thread (not to be
+    taken in this hook), to be taken once the callback has returned."""
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self.default = sys.unraisablehook
+        self.timers: list[threading.Timer] = []
+
+    def __call__(self, unraisable) -> None:
+        if not isinstance(unraisable.exc_value, KeyboardInterrupt):
+            self.default(unraisable)
+            return
+        self.signum = getattr(unraisable.exc_value, "signum", signal.SIGINT)
+        timer = threading.Timer(REDELIVER_AFTER, signal.raise_signal, (self.signum,))
+        self.timers.append(timer)
+        timer.start()
+
+    def close(self) -> None:
+        """Put the previous hook back; send no signal the command no longer needs."""
+        sys.unraisablehook = self.default
+        for timer in self.timers:
+            timer.cancel()
+
+
+def _interrupted(argv: list[str] | None, signum: int, when: str) -> int:
+    """The one line of a command interrupted outside its own handling; 128 + the signal."""
+    words = [a for a in (sys.argv[1:] if argv is None else argv) if not a.startswith("-")]
+    name = signal.Signals(signum).name
+    print(f"swarmrt{' ' + words[0] if words else ''}: interrupted ({name}) {when}",
+          file=sys.stderr)
+    return 128 + signum
+
+
+def _main(argv: list[str] | None) -> int:
     from swarmrt.runtime.ops.live import OpsError
     from swarmrt.runtime.ops.netfault import NetFaultError
 
@@ -89,6 +149,9 @@ def main(argv: list[str] | None = None) -> int:
         return _fail(args.command, str(err), 2)
     except BrokenPipeError:
         return _closed_stdout()
+    except MemoryError:  # a size no bound caught: say so, not numpy's traceback
+        return _fail(args.command, "out of memory; use a smaller map, fewer robots, episodes "
+                                   "or steps", 1)
     except OSError as err:  # a file is the command's (2); a connection is the run's (1)
         file = err.filename is not None or isinstance(err, FileNotFoundError)
         return _fail(args.command, _os_error(err), 2 if file else 1)

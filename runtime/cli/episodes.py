@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING, Any
 
 from swarmrt.runtime.cli.roles import seconds
 from swarmrt.runtime.config import METHODS
+from swarmrt.sim.maps import MAX_PICTURE_PIXELS
 
 if TYPE_CHECKING:
     from swarmrt.runtime.config import RunConfig
@@ -184,7 +185,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     """``swarmrt calibrate``: find the episode length at which Method A reaches the target."""
     from swarmrt.runtime.lab.calibrate import calibrate
 
-    cfg = load(args.config, {"run": {"method": "A", "env": args.env}})
+    run = {"method": "A"} if args.env is None else {"method": "A", "env": args.env}
+    cfg = load(args.config, {"run": run})
     report = calibrate(cfg, args.episodes, args.low, args.high, args.max_steps,
                        config=args.config)
     print(json.dumps(report, indent=2))
@@ -286,12 +288,15 @@ def add_commands(sub) -> None:
 
     p = sub.add_parser("maps", help="write every built-in map as a PNG")
     p.add_argument("--out", type=Path, default=Path("results/maps"))
-    p.add_argument("--scale", type=int, default=4, help="pixels per cell")
+    p.add_argument("--scale", type=int, default=4,
+                   help="pixels per cell (default 4); a picture has at most "
+                        f"{MAX_PICTURE_PIXELS:,} pixels (Pillow's decompression-bomb limit)")
     p.set_defaults(func=cmd_maps)
 
     p = sub.add_parser("calibrate", help="episode length at which Method A reaches 50-60%%")
     p.add_argument("--config", type=Path)
-    p.add_argument("--env", default="A")
+    p.add_argument("--env", help="A, B, C, cave:SEED, or a map file (default: the "
+                                 "config's [run] env, else A)")
     p.add_argument("--episodes", type=int, default=8)
     p.add_argument("--low", type=float, default=0.50)
     p.add_argument("--high", type=float, default=0.60)

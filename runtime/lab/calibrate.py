@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from swarmrt.runtime.config import ConfigError, RunConfig
+from swarmrt.runtime.config import MAX_BATCH, MAX_BATCH_CELLS, MAX_STEPS, ConfigError, RunConfig
 from swarmrt.runtime.lab.experiment import config_hash
 from swarmrt.runtime.lab.stats import quartiles
 from swarmrt.sim.maps import resolve_env
@@ -59,10 +59,37 @@ def no_steps_advice(median: np.ndarray, low: float, high: float, done: int) -> s
     return f"the median reached only {median.max():.1%} in {done} steps; raise --max-steps"
 
 
+def check_budget(episodes: int, low: float, high: float, max_steps: int) -> None:
+    """Refuse a band outside (0, 1], fewer than 1 or more than MAX_BATCH episodes (they run as
+    one batch), or fewer than 1 or more than MAX_STEPS steps (the longest [run] steps).
+
+    Raises:
+        ConfigError: naming the option and its bounds.
+    """
+    if not 0.0 < low <= high <= 1.0:
+        raise ConfigError(f"--low {low} and --high {high}: need 0 < low <= high <= 1")
+    if not 1 <= episodes <= MAX_BATCH:
+        raise ConfigError(f"--episodes must be 1 to {MAX_BATCH} (they run in one batch, as "
+                          f"many worlds as [experiment] batch allows), got {episodes}")
+    if not 1 <= max_steps <= MAX_STEPS:
+        raise ConfigError(f"--max-steps must be 1 to {MAX_STEPS} (the longest [run] steps), "
+                          f"got {max_steps}")
+
+
+def _check_batch(episodes: int, cells: int, env: str) -> None:
+    """Refuse more world-cells (episodes x map cells) than one batch holds (MAX_BATCH_CELLS)."""
+    if episodes * cells > MAX_BATCH_CELLS:
+        raise ConfigError(f"--episodes {episodes} x {cells:,} cells of map {env} = "
+                          f"{episodes * cells:,} world-cells, more than one batch holds "
+                          f"({MAX_BATCH_CELLS:,}); use at most {MAX_BATCH_CELLS // cells} "
+                          "episodes on this map")
+
+
 def calibrate(cfg: RunConfig, episodes: int = 8, low: float = 0.50, high: float = 0.60,
               max_steps: int = 8000, chunk: int = CHUNK, config: str | Path | None = None
               ) -> dict[str, Any]:
-    """Find T for ``cfg`` (its method and environment; the CLI sets Method A, env A);
+    """Find T for ``cfg`` (its method and environment; the CLI sets Method A, and the
+    environment of --env, else of the config, else A);
     ``config``: the run-config file ``cfg`` was read from, if any (for the command).
 
     Returns the chosen ``steps`` (None if no step is in the band; ``advice`` says why), the
@@ -71,18 +98,15 @@ def calibrate(cfg: RunConfig, episodes: int = 8, low: float = 0.50, high: float 
     time and the command that reproduces the result.
 
     Raises:
-        ConfigError: for a bad band, episode count or step budget.
+        ConfigError: for a bad band, episode count or step budget, or more episodes than one
+            batch holds on the map.
     """
     from swarmrt.runtime.episode.fast import FastRunner
 
-    if not 0.0 < low <= high <= 1.0:
-        raise ConfigError(f"--low {low} and --high {high}: need 0 < low <= high <= 1")
-    if episodes < 1:
-        raise ConfigError(f"--episodes must be at least 1, got {episodes}")
-    if max_steps < 1:
-        raise ConfigError(f"--max-steps must be at least 1, got {max_steps}")
+    check_budget(episodes, low, high, max_steps)
     cfg = replace(cfg, run=replace(cfg.run, mode="fast"))
     grid = resolve_env(cfg.run.env)
+    _check_batch(episodes, grid.occupied.size, cfg.run.env)
     seeds = [cfg.run.seed + k for k in range(episodes)]
     started = time.perf_counter()
     runner = FastRunner(cfg, grid, seeds, record=False)
