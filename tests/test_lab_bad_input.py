@@ -360,3 +360,35 @@ def test_a_real_ctrl_c_says_what_was_saved(tmp_path):
         "still stepping keeps none of its runs); the same command resumes the rest")
 
 
+
+
+# -- the command line's own refusals, before anything runs ---------------------------------------
+
+
+@pytest.mark.parametrize("table", ['[telemetry]\nrerun = "save"\n',
+                                   "[runtime]\nstep_timeout = 9.0\n"])
+def test_tables_the_fast_path_never_reads_are_refused(tmp_path, capsys, table):
+    experiment_config = _experiment(tmp_path)
+    experiment_config.write_text(experiment_config.read_text() + table)
+    assert cli.main(["experiment", str(experiment_config), "--workers", "1"]) == 2
+    assert "fast path" in capsys.readouterr().err
+    study_config = _study(tmp_path, "loss = [0.0]\n")
+    study_config.write_text(table + study_config.read_text())
+    assert cli.main(["study", str(study_config), "--workers", "1"]) == 2
+    assert "fast path" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--fraction", "0.5"], "does nothing without --estimate"),
+    (["--estimate", "--report", "r.md"], "--estimate runs none"),
+    (["--report", "afile/x.md"], "afile"),
+])
+def test_study_options_that_cannot_work_are_refused_before_it_runs(tmp_path, capsys,
+                                                                   monkeypatch, args, message):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "afile").write_text("a file, not a folder")
+    config = _study(tmp_path, "loss = [0.0]\n")
+    assert cli.main(["study", str(config), "--workers", "1", *args]) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()

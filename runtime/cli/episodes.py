@@ -217,8 +217,18 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
 def cmd_study(args: argparse.Namespace) -> int:
     """``swarmrt study``: the communication-constraint study, or how long it would take."""
-    from swarmrt.runtime.lab.study import StudyError, estimate_sweep, load_study, run_study
+    from swarmrt.runtime.lab.study import (
+        StudyError,
+        check_fraction,
+        estimate_sweep,
+        load_study,
+        run_study,
+    )
 
+    fraction = check_fraction(args.fraction, args.estimate)  # --fraction needs --estimate
+    if args.estimate and args.report is not None:
+        raise StudyError("--report writes the report of a study that ran; --estimate runs "
+                         "none (drop one of them)")
     if args.estimate:
         study = load_study(args.config, episodes=args.episodes, steps=args.steps, out=args.out,
                            only_methods=args.methods)
@@ -226,13 +236,17 @@ def cmd_study(args: argparse.Namespace) -> int:
         if workers < 1:  # as `swarmrt study` without --estimate says
             raise StudyError(f"--workers must be at least 1, got {workers}")
         print(f"timing one batch of each cost class of {study.source} ...", file=sys.stderr)
-        estimate = estimate_sweep(study, workers, args.fraction)
+        estimate = estimate_sweep(study, workers, fraction)
         print(json.dumps(estimate, indent=2))
         print(f"the whole study: {estimate['runs']} runs, {estimate['world_steps']:,} "
               f"world-steps, about {estimate['estimated_seconds'] / 60:.1f} min on "
               f"{workers} worker(s) at this machine's current load (timed in "
               f"{estimate['timing_seconds']:.0f} s)", file=sys.stderr)
         return 0
+    if args.report is not None:
+        from swarmrt.runtime.lab.report import check_report_path
+
+        check_report_path(args.report)  # a report it cannot write fails now, not after the runs
     summary = run_study(args.config, args.out, workers=args.workers, episodes=args.episodes,
                         steps=args.steps, only_methods=args.methods)
     if args.report is not None:
@@ -331,7 +345,7 @@ def add_commands(sub) -> None:
     p.add_argument("--report", type=Path, metavar="PATH",
                    help="then write the report to PATH (e.g. docs/study.md), as `swarmrt "
                         "report` does")
-    p.add_argument("--fraction", type=float, default=0.1,
+    p.add_argument("--fraction", type=float, default=None,
                    help="with --estimate: the share of an episode's steps timed for the "
                         "impaired classes (default 0.1; 1: time every class to the end)")
     p.set_defaults(func=cmd_study)

@@ -180,6 +180,7 @@ def experiment_from_dict(data: dict[str, Any], source: Path, episodes: int | Non
 
     sections = {k: v for k, v in data.items() if k != "experiment"
                 and not (k == "impairment" and v == [])}
+    refuse_unused_sections(sections, "an experiment")
     run = sections.get("run", {})
     if not isinstance(run, dict):
         raise ExperimentError(f"[run] must be a table, got {run!r}")
@@ -216,6 +217,18 @@ def load_experiment(path: str | Path, episodes: int | None = None, steps: int | 
 
 
 # -- config identity -----------------------------------------------------------------------
+
+
+def refuse_unused_sections(sections: dict[str, Any], what: str,
+                           error: type[ValueError] = ExperimentError) -> None:
+    """``[telemetry]`` and ``[runtime]`` configure a live run's processes and recording; the
+    fast runs of an experiment or a study read neither, so a table of them would be silently
+    ignored."""
+    unused = [name for name in _UNHASHED if name in sections]
+    if unused:
+        tables = ", ".join(f"[{name}]" for name in unused)
+        raise error(f"{tables}: {what} runs its episodes on the fast path, which "
+                              "has no processes or telemetry; remove the table")
 
 
 def hashed_config(cfg: RunConfig) -> dict[str, Any]:

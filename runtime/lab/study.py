@@ -83,6 +83,7 @@ from swarmrt.runtime.lab.experiment import (
     execute,
     hashed_config,
     read_run,
+    refuse_unused_sections,
     run_slug,
     split_runs,
     step_batch,
@@ -368,6 +369,7 @@ def study_from_dict(data: dict[str, Any], source: Path, episodes: int | None = N
     n_episodes = _int("[study] episodes", study["episodes"] if episodes is None else episodes,
                       1, 100_000)
     sections = {k: v for k, v in data.items() if k != "study"}
+    refuse_unused_sections(sections, "a study", StudyError)
     run = sections.get("run", {})
     if not isinstance(run, dict):
         raise StudyError(f"[run] must be a table, got {run!r}")
