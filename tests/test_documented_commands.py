@@ -183,6 +183,8 @@ RUN_BY: dict[str, str] = {
     "swarmrt maps --out results/maps": f"{_HERE}::test_maps_writes_every_builtin_map",
     "swarmrt maps --out DIR": f"{_HERE}::test_maps_writes_every_builtin_map",
     "swarmrt maps --out DIR --scale 1": f"{_HERE}::test_maps_at_scale_1_load_back_as_the_builtin_maps",
+    "swarmrt maps --scale": "tests/test_map_and_cli_limits.py::"
+                            "test_maps_scale_is_refused_in_one_line_before_any_picture_is_written",
     ".venv/bin/python -m swarmrt.runtime.telemetry.screenshot results/b/run.rrd "
     "docs/rerun_view.png --renderer vulkan": _SCREENSHOT,
     ".venv/bin/python -m swarmrt.runtime.telemetry.screenshot runs/42/run.rrd shot.png "
