@@ -413,6 +413,6 @@ def test_content_check_knows_every_bus_type_and_refuses_an_unknown_one():
 
 def test_crafted_garbage_covers_every_kind():
     kinds = {kind for _, _, kind, _ in garbage(KEYS, 40, random.Random(3)) if kind}
-    assert kinds == set(fields.KINDS)
+    assert kinds == set(fields.SENDER_KINDS)  # not OWN_KINDS: no message makes us raise
     for _, _, _, payload in garbage(KEYS, 40, random.Random(3)):
         assert isinstance(payload, bytes)

@@ -15,9 +15,9 @@ but :class:`~swarmrt.runtime.bus.fields.Rejected`, whose ``kind`` is one of ``DE
 - ``range``: a number outside its range, a string or list longer than allowed.
 
 Receivers add kinds of their own (``RECEIVER_KINDS``): ``stale`` (a step older than the
-one awaited), ``future`` (a step too far ahead of the receiver's), ``sender`` (a message
-whose id disagrees with its key, or an unknown id) and ``handler`` (a valid message whose
-handler raised: our bug, counted so that result.json shows it).
+one awaited), ``future`` (a step too far ahead of the receiver's) and ``sender`` (a message
+whose id disagrees with its key, or an unknown id); and ``handler`` (``OWN_KINDS``: a valid
+message whose handler raised, our bug, counted so that result.json shows it).
 :class:`Rejections` counts rejections per (role, kind) and logs the first of each.
 
 Two validators are built from each schema, and they agree. The *typed* one

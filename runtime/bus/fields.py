@@ -23,8 +23,12 @@ MSGPACK_INTS = (-(2**63), 2**64 - 1)
 
 FIELD_KINDS = ("int", "float", "bool", "str", "list", "tuple", "map", "free")
 DECODE_KINDS = ("oversized", "malformed", "version", "type", "schema", "nonfinite", "range")
-RECEIVER_KINDS = ("stale", "future", "sender", "handler")
-KINDS = DECODE_KINDS + RECEIVER_KINDS
+RECEIVER_KINDS = ("stale", "future", "sender")
+SENDER_KINDS = DECODE_KINDS + RECEIVER_KINDS
+"""What a sender's message can be rejected for."""
+OWN_KINDS = ("handler",)
+"""What a receiver's own bug is counted as: a valid message whose handler raised."""
+KINDS = SENDER_KINDS + OWN_KINDS
 
 
 class Rejected(ValueError):
