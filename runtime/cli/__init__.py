@@ -26,10 +26,12 @@ A traceback is left only to what is a bug.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import signal
 import sys
 import threading
+from collections.abc import Iterator
 
 REDELIVER_AFTER = 0.01
 """Seconds after which an interrupt swallowed in a callback from C is sent again."""
@@ -83,6 +85,10 @@ def main(argv: list[str] | None = None) -> int:
     hook = _CallbackInterrupts()
     sys.unraisablehook = hook
     try:
+        with _sigint_deferred() as seen:  # numba's C modules turn it into an ImportError
+            from swarmrt.runtime.cli import episodes, faults, keys, roles  # noqa: F401
+        if seen:
+            return _interrupted(argv, signal.SIGINT, "before the command started")
         return _main(argv)
     except KeyboardInterrupt:  # before the command ran: _main handles it after
         return _interrupted(argv, signal.SIGINT, "before the command started")
@@ -92,6 +98,25 @@ def main(argv: list[str] | None = None) -> int:
         return _interrupted(argv, hook.signum, "while numba compiled its kernels")
     finally:
         hook.close()
+
+
+@contextlib.contextmanager
+def _sigint_deferred() -> Iterator[list[int]]:
+    """Hold Ctrl-C while the subcommands' modules are imported, noting it in the list
+    yielded: a KeyboardInterrupt raised inside a C extension's import (numba's
+    ``_devicearray``) comes out as an ImportError traceback. Left alone when SIGINT is not
+    Python's default (ignored, as the launcher may start roles, or a test's own handler) or
+    off the main thread."""
+    seen: list[int] = []
+    if (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGINT) is not signal.default_int_handler):
+        yield seen
+        return
+    previous = signal.signal(signal.SIGINT, lambda signum, _frame: seen.append(signum))
+    try:
+        yield seen
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 class _CallbackInterrupts:
