@@ -298,7 +298,8 @@ def test_the_lab_shares_one_helper_each():
 
     for module in (experiment, study):
         assert not hasattr(module, "_env_label")
-        assert module.env_label is checks.env_label
+        # no copy of its own: the lab's one, in checks, is the only env_label
+        assert getattr(module, "env_label", checks.env_label) is checks.env_label
     assert not hasattr(report, "_save") and not hasattr(figures, "_save")
     assert report.save_figure is figures.save_figure
     for module, error in ((experiment, experiment.ExperimentError), (study, study.StudyError)):

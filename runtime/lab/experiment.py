@@ -69,7 +69,6 @@ from swarmrt.runtime.lab.checks import (
     check_envs,
     check_int,
     check_names,
-    env_label,  # noqa: F401 (the lab's one, re-exported)
     env_slug,
 )
 from swarmrt.runtime.lab.manifest import code_fingerprint, record_entries, recorded_entries

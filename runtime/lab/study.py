@@ -72,7 +72,6 @@ from swarmrt.runtime.lab.checks import (
     check_int,
     check_names,
     check_numbers,
-    env_label,  # noqa: F401 (the lab's one, re-exported)
 )
 from swarmrt.runtime.lab.experiment import (
     RunProgress,

@@ -540,14 +540,10 @@ class Simulator:
         """The roles step t still waits for: each alive robot's cmd, the system agent's plan,
         every live pool agent's done, of those that kept step t-1 (a role that was late, or
         joined mid-run, is waited for again once it keeps a step)."""
-        k = self.node.keys
-
-        def awaited(key: str) -> bool:
-            return self._awaits(key, t)
-
-        return ([f"robot/{r}" for r in alive if r in self.robot_alive and awaited(k.cmd(r))]
-                + (["system-agent"] if self.system_alive and awaited(k.plan()) else [])
-                + [a for a in sorted(self.agents_alive) if awaited(k.done(a))])
+        k, awaits = self.node.keys, self._awaits
+        return ([f"robot/{r}" for r in alive if r in self.robot_alive and awaits(k.cmd(r), t)]
+                + (["system-agent"] if self.system_alive and awaits(k.plan(), t) else [])
+                + [a for a in sorted(self.agents_alive) if awaits(k.done(a), t)])
 
     def _awaits(self, key: str, t: int) -> bool:
         """Whether step t still waits for ``key``: its copy stamped t has not arrived and its
