@@ -43,7 +43,12 @@ from bench_transport import Pinger, measure, ping_pong  # noqa: E402
 from swarmrt.runtime.bus import codec  # noqa: E402
 from swarmrt.runtime.bus.keys import Keys  # noqa: E402
 from swarmrt.runtime.bus.security import TlsFiles, access_control, identity, roster  # noqa: E402
-from swarmrt.runtime.bus.transport import Router, ZenohBus, free_tcp_endpoint  # noqa: E402
+from swarmrt.runtime.bus.transport import (  # noqa: E402
+    Router,
+    ZenohBus,
+    on_free_port,
+    start_router,
+)
 from swarmrt.runtime.ops import keys as pki  # noqa: E402
 
 RUN = "bench"
@@ -176,9 +181,11 @@ def round_trip(n: int, work: Path) -> dict[str, Any]:
     keys = work / "rtt-keys"
     pki.issue(keys, robots=1, pool=1, router_hosts=("127.0.0.1",), force=True)
     acl = access_control(RUN, roster(1, 1))
-    secure_listen = "tls/" + free_tcp_endpoint().removeprefix("tcp/")
-    with Router(free_tcp_endpoint()) as plain, \
-            Router(secure_listen, pki.tls_of(keys, "router"), acl) as secure:
+    def secure_router(endpoint: str) -> Router:
+        return Router("tls/" + endpoint.removeprefix("tcp/"), pki.tls_of(keys, "router"), acl)
+
+    # free ports, each replaced by another if another process takes it before the router
+    with start_router() as plain, on_free_port(secure_router) as secure:
         endpoints = {"plain": plain.endpoint, "secure": secure.endpoint}
         robot_tls = {"plain": None, "secure": pki.tls_of(keys, identity("robot/0"))}
         agent_tls = {"plain": None, "secure": pki.tls_of(keys, identity("swarm-agent/0"))}

@@ -26,6 +26,7 @@ from __future__ import annotations
 import json
 import logging
 import multiprocessing
+import multiprocessing.connection
 import os
 import re
 import signal
@@ -34,13 +35,14 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
-from typing import Any, Protocol
+from typing import Any, Protocol, TypeVar
 
 import zenoh
 
 from swarmrt.runtime.bus.keys import check_expr, key_matches
 from swarmrt.runtime.bus.security import TlsFiles, client_settings, endpoint_tls, router_settings
 
+_T = TypeVar("_T")
 Handler = Callable[[str, bytes], None]
 AliveHandler = Callable[[str, bool], None]
 
@@ -284,11 +286,57 @@ def express_default() -> bool:
 
 
 def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
-    """A ``tcp/<host>:<port>`` endpoint on a port the OS just reported free."""
+    """A ``tcp/<host>:<port>`` endpoint on a port the OS reported free just now.
+
+    Only a hint: the port is free when this returns, not when a router binds it; any process
+    may take it in between. :func:`start_router` and :func:`spawn_router` without an endpoint
+    therefore choose with :func:`on_free_port`, which tries another port when that happened.
+    """
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind((host, 0))
         port = s.getsockname()[1]
     return f"tcp/{host}:{port}"
+
+
+PORT_ATTEMPTS = 5
+"""Free ports a router whose port is chosen for it tries: each one the OS reported free, and
+another only when the one before was taken (by another process) before the router bound it."""
+
+_IN_USE_RE = re.compile(r"address already in use|os error (?:98|48|10048)\b", re.IGNORECASE)
+"""EADDRINUSE as zenoh reports it (Linux 98, macOS 48, Windows 10048)."""
+
+
+class ListenFailed(ConnectionError):
+    """A router could not listen on ``endpoint``; ``in_use``: another process holds its port
+    (the message says so and names the endpoint, in one line)."""
+
+    def __init__(self, endpoint: str, message: str, in_use: bool = False) -> None:
+        super().__init__(message)
+        self.endpoint = endpoint
+        self.in_use = in_use
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return type(self), (self.endpoint, str(self), self.in_use)
+
+
+def on_free_port(start: Callable[[str], _T], host: str = "127.0.0.1",
+                 attempts: int = PORT_ATTEMPTS) -> _T:
+    """``start(endpoint)`` on a free ``tcp/<host>:<port>``: when it raises ListenFailed
+    because the port was taken before it bound it, again on another free port, up to
+    ``attempts`` ports; any other error at once."""
+    for attempt in range(1, attempts + 1):
+        endpoint = free_tcp_endpoint(host)
+        try:
+            return start(endpoint)
+        except ListenFailed as err:
+            if not err.in_use:
+                raise
+            if attempt == attempts:
+                raise ListenFailed(err.endpoint, f"{err}; {attempts} ports the OS reported "
+                                   "free were each taken before the router bound them",
+                                   in_use=True) from None
+            log.info("%s was taken before the router bound it; trying another port", endpoint)
+    raise AssertionError("unreachable")
 
 
 def _host_port(endpoint: str) -> tuple[str, int]:
@@ -314,6 +362,21 @@ def _open(conf: Any, timeout: float, what: str, hint: str, tls: TlsFiles | None 
                 raise ConnectionError(f"cannot open zenoh session ({what}): {why} ({hint})") \
                     from None
             time.sleep(0.05)
+
+
+def _listen_failed(listen: str, error: str, tls: TlsFiles | None) -> ListenFailed:
+    """Zenoh's error of a router that could not open on ``listen``, in one line."""
+    why = _SOURCE_RE.sub("", error)
+    if _IN_USE_RE.search(why):
+        port = _host_port(listen)[1]
+        return ListenFailed(listen, f"cannot listen on {listen}: port {port} is in use: "
+                            "Address already in use (is the port free? stop the process that "
+                            "holds it, or listen on another port)", in_use=True)
+    hint = "is the port free, and the address this host's?"
+    if tls is not None:
+        hint += (f"; TLS: the router admits only certificates its CA signed; this process's "
+                 f"is {tls.cert}")
+    return ListenFailed(listen, f"cannot open zenoh session (router {listen}): {why} ({hint})")
 
 
 class ZenohBus:
@@ -434,6 +497,11 @@ class Router:
 
     A ``tls/...`` listen endpoint takes ``tls`` (default: ``SWARMRT_TLS``) and admits only
     clients with a certificate of the same CA; ``access_control`` then says what each may do.
+
+    Once constructed it listens: ``zenoh.open`` in router mode binds the listen endpoints
+    before it returns and, with Zenoh's defaults (``listen/timeout_ms`` 0,
+    ``listen/exit_on_failure`` true), fails at once when one cannot be bound; that is
+    :class:`ListenFailed` here, with ``in_use`` when another process holds the port.
     """
 
     def __init__(self, listen: str, tls: TlsFiles | None = None,
@@ -444,8 +512,10 @@ class Router:
         self.tls = endpoint_tls([listen], tls)
         conf = zenoh_config("router", listen=[listen], tls=self.tls,
                             access_control=access_control)
-        self._session = _open(conf, 0.0, f"router {listen}",
-                              "is the port free, and the address this host's?", self.tls)
+        try:  # returns once the listener is bound; fails at once when it cannot be
+            self._session = zenoh.open(conf)
+        except zenoh.ZError as exc:
+            raise _listen_failed(listen, str(exc), self.tls) from None
         self._watchers: list[Any] = []
 
     def watch_alive(self, key_expr: str, on_change: AliveHandler) -> None:
@@ -478,13 +548,18 @@ class Router:
 
 def start_router(listen: str | None = None, tls: TlsFiles | None = None,
                  access_control: dict[str, Any] | None = None) -> Router:
-    """Start a router in this process, listening on ``listen`` (default: a free local port)."""
-    return Router(listen or free_tcp_endpoint(), tls, access_control)
+    """Start a router in this process, listening on ``listen`` (default: a free local port,
+    another one if that is taken before the router binds it; :func:`on_free_port`)."""
+    if listen:
+        return Router(listen, tls, access_control)
+    return on_free_port(lambda endpoint: Router(endpoint, tls, access_control))
 
 
 def run_router(listen: str, tls: TlsFiles | None = None,
-               access_control: dict[str, Any] | None = None) -> int:
+               access_control: dict[str, Any] | None = None,
+               ready: Callable[[], None] | None = None) -> int:
     """Run a router until SIGINT or SIGTERM, then close it and return 0 (``swarmrt router``).
+    ``ready()`` is called once it listens (a failure to listen raises ListenFailed first).
 
     Must be called from the main thread (it installs signal handlers).
     """
@@ -493,6 +568,8 @@ def run_router(listen: str, tls: TlsFiles | None = None,
     try:
         with Router(listen, tls, access_control):
             log.info("zenoh router listening on %s", listen)
+            if ready is not None:
+                ready()
             while not stop.wait(0.2):
                 pass
     finally:
@@ -508,7 +585,14 @@ class ListenerExited(RuntimeError):
 def wait_listening(endpoint: str, timeout: float = 5.0,
                    alive: Callable[[], bool] | None = None) -> None:
     """Block until something accepts TCP connections at ``endpoint``: TimeoutError after
-    ``timeout`` s, ListenerExited as soon as ``alive()`` (the listener's process) is false."""
+    ``timeout`` s, ListenerExited as soon as ``alive()`` (the listener's process) is false.
+
+    What it proves is only that *some* process accepts TCP connections at that host and
+    port, at that moment: not which process, nor that it speaks Zenoh (or TLS). A port chosen
+    with :func:`free_tcp_endpoint` may have been taken by another process meanwhile, and then
+    this returns while the process meant to listen failed to bind. So it is for listeners this
+    code does not start; a router started here reports for itself that it listens
+    (:class:`RouterProcess`, and ``swarmrt router`` through ``SWARMRT_READY_FD``)."""
     host, port = _host_port(endpoint)
     deadline = time.monotonic() + timeout
     while True:
@@ -523,21 +607,76 @@ def wait_listening(endpoint: str, timeout: float = 5.0,
             time.sleep(0.02)
 
 
+def _router_child(listen: str, tls: TlsFiles | None, access_control: dict[str, Any] | None,
+                  report: multiprocessing.connection.Connection) -> None:
+    """A RouterProcess's child: run the router, telling the parent through ``report``
+    ``("listening",)`` once it listens, or ``("failed", message, in_use)`` (exit code 1)."""
+    def ready() -> None:
+        report.send(("listening",))
+        report.close()
+
+    try:
+        run_router(listen, tls, access_control, ready)
+    except ListenFailed as err:
+        report.send(("failed", str(err), err.in_use))
+        raise SystemExit(1) from None
+    except (ValueError, OSError) as err:  # a bad endpoint or certificate, ...
+        report.send(("failed", f"router on {listen}: {err}", False))
+        raise SystemExit(1) from None
+
+
 class RouterProcess:
-    """A router in a child process (multiprocessing "spawn"), stopped with SIGTERM."""
+    """A router in a child process (multiprocessing "spawn"), stopped with SIGTERM.
+
+    The constructor returns once the child reports that its router listens on ``listen``
+    (its session is open, so the listener is its own, not another process's that took the
+    port); it raises ListenFailed (with the child's reason, e.g. the port in use) as soon as
+    the child reports it cannot listen, ListenerExited when it exits without a word, and
+    TimeoutError when it says nothing within ``timeout`` s (then it is killed).
+    """
 
     def __init__(self, listen: str, timeout: float = 10.0, tls: TlsFiles | None = None,
                  access_control: dict[str, Any] | None = None) -> None:
+        _host_port(listen)
         self.endpoint = listen
         ctx = multiprocessing.get_context("spawn")
-        self.process = ctx.Process(target=run_router, args=(listen, tls, access_control),
+        reader, writer = ctx.Pipe(duplex=False)
+        self.process = ctx.Process(target=_router_child,
+                                   args=(listen, tls, access_control, writer),
                                    name="zenoh-router")
-        self.process.start()
         try:
-            wait_listening(listen, timeout)
-        except TimeoutError:
-            self.process.kill()
+            self.process.start()
+        finally:
+            writer.close()  # the child's copy only: its exit is then the reader's EOF
+        try:
+            report = self._wait_report(reader, timeout)
+        except BaseException:
+            self.close(timeout=1.0)
             raise
+        finally:
+            reader.close()
+        if report[0] == "failed":
+            self.process.join(5.0)
+            self.close(timeout=1.0)
+            raise ListenFailed(listen, report[1], in_use=report[2])
+
+    def _wait_report(self, reader: multiprocessing.connection.Connection,
+                     timeout: float) -> tuple[Any, ...]:
+        deadline = time.monotonic() + timeout
+        while True:
+            if reader.poll():
+                try:
+                    return reader.recv()
+                except EOFError:
+                    self.process.join(5.0)
+                    code = self.process.exitcode
+                    raise ListenerExited(f"the router process exited with code {code} before "
+                                         f"it listened on {self.endpoint}") from None
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise TimeoutError(f"the router process did not report listening on "
+                                   f"{self.endpoint} within {timeout} s")
+            multiprocessing.connection.wait([reader, self.process.sentinel], left)
 
     def close(self, timeout: float = 5.0) -> int | None:
         """SIGTERM the router, wait for it (kill after ``timeout``); return its exit code."""
@@ -558,5 +697,8 @@ class RouterProcess:
 
 def spawn_router(listen: str | None = None, timeout: float = 10.0, tls: TlsFiles | None = None,
                  access_control: dict[str, Any] | None = None) -> RouterProcess:
-    """Start a router in a child process and wait until it accepts connections."""
-    return RouterProcess(listen or free_tcp_endpoint(), timeout, tls, access_control)
+    """Start a router in a child process and wait until it reports that it listens (default
+    endpoint: a free local port, another one if that is taken before the router binds it)."""
+    if listen:
+        return RouterProcess(listen, timeout, tls, access_control)
+    return on_free_port(lambda endpoint: RouterProcess(endpoint, timeout, tls, access_control))

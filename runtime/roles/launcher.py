@@ -1,12 +1,13 @@
 """``swarmrt up`` (and ``run --mode distributed``): the local swarm of processes.
 
-Starts a Zenoh router on a free 127.0.0.1 port, the sim, the system agent, the swarm-agent
-pool (one more than the most swarms, so a standby can take over), N robot processes and the
-telemetry bridge, each with its own log in ``OUT/logs/``; waits for the episode to end; and
-shuts everything down: at the end, on Ctrl-C, SIGTERM or SIGHUP (all three the same way: the
-sim writes its partial result, every child is reaped, the command exits 128 + the signal), and
-when the sim or the router dies. When
-another child dies the launcher says which role and where its log is; the run goes on
+Starts a Zenoh router on a free 127.0.0.1 port (and waits for the router's own word that it
+listens there: a port another process took first is replaced by another), the sim, the
+system agent, the swarm-agent pool (one more than the most swarms, so a standby can take
+over), N robot processes and the telemetry bridge, each with its own log in ``OUT/logs/``;
+waits for the episode to end; and shuts everything down: at the end, on Ctrl-C, SIGTERM or
+SIGHUP (all three the same way: the sim writes its partial result, every child is reaped,
+the command exits 128 + the signal), and when the sim or the router dies. When another
+child dies the launcher says which role and where its log is; the run goes on
 (failover), and with ``restart_crashed`` the role is started again.
 
 ``OUT/run.json`` names the run's endpoint and id, so ``swarmrt fault --run OUT`` and
@@ -30,6 +31,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -48,8 +50,8 @@ from swarmrt.runtime.progress import Progress
 STOP_GRACE = 5.0
 """Seconds a child has between SIGTERM and SIGKILL."""
 ROUTER_START = 120.0
-"""Seconds a router that is still running may take to listen (a loaded machine imports zenoh
-slowly); one that exits is reported at once."""
+"""Seconds a router that is still running may take to report that it listens (a loaded machine
+imports zenoh slowly); one that exits, or reports that it cannot listen, is reported at once."""
 ROLE_GRACE = 3.0
 """Seconds the roles have to exit by themselves once the sim is gone (they see its final
 clock or its token vanish, and say so in their logs) before they are stopped."""
@@ -97,17 +99,22 @@ class Launcher:
     progress: Progress | None = None
 
     def __post_init__(self) -> None:
-        from swarmrt.runtime.bus.transport import free_tcp_endpoint
-
-        self.endpoint = free_tcp_endpoint()
         if self.keys is not None:
             self.keys = Path(self.keys).resolve()
-            self.endpoint = "tls/" + self.endpoint.removeprefix("tcp/")
+        self.endpoint = self._free_endpoint()
         self.logs = self.out_dir / "logs"
         self.config_path = self.out_dir / "config.json"
         self.pool = self.cfg.system.swarm_agents + 1
 
     # -- processes ------------------------------------------------------------------------
+
+    def _free_endpoint(self) -> str:
+        """The router's endpoint: a 127.0.0.1 port the OS reports free (``tls/`` when
+        secure). Free now, not for sure when the router binds it: see _start_router."""
+        from swarmrt.runtime.bus.transport import free_tcp_endpoint
+
+        endpoint = free_tcp_endpoint()
+        return endpoint if self.keys is None else "tls/" + endpoint.removeprefix("tcp/")
 
     def _base(self, command: str) -> list[str]:
         return [sys.executable, *ROLE_PYTHON_FLAGS, "-m", "swarmrt.runtime.cli", command]
@@ -142,17 +149,25 @@ class Launcher:
         self.children[role] = Child(role, argv, self.logs / f"{role}.log",
                                     tls=tls if self.keys is not None else None)
 
-    def _start(self, child: Child) -> None:
+    def _start(self, child: Child, ready_fd: int | None = None, append: bool = False) -> None:
+        """Start ``child``, its output into its log (appended to after a restart, or with
+        ``append``); ``ready_fd``: the write end of the pipe the router reports on."""
+        from swarmrt.runtime.roles.router import READY_FD_ENV
+
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         env.pop(TLS_ENV, None)
+        env.pop(READY_FD_ENV, None)
+        if ready_fd is not None:
+            env[READY_FD_ENV] = str(ready_fd)
         if child.tls is not None:
             env[TLS_ENV] = str(self.keys / child.tls)  # its own certificate, nobody else's
         if not child.role.startswith(JIT_ROLES):
             env["SWARMRT_JIT"] = "0"  # no numba import: ~36 MB instead of ~200 MB per process
-        mode = "ab" if child.restarts else "wb"
+        mode = "ab" if child.restarts or append else "wb"
         log = open(child.log_path, mode)  # noqa: SIM115 - the child owns it from here
         child.proc = subprocess.Popen(child.argv, stdout=log, stderr=subprocess.STDOUT, env=env,
-                                      stdin=subprocess.DEVNULL, start_new_session=True)
+                                      stdin=subprocess.DEVNULL, start_new_session=True,
+                                      pass_fds=() if ready_fd is None else (ready_fd,))
         log.close()
 
     # -- the run --------------------------------------------------------------------------
@@ -172,10 +187,6 @@ class Launcher:
         (self.out_dir / "run.json").unlink(missing_ok=True)  # and its run.json
         write_atomic(self.config_path, json.dumps(self.cfg.to_dict(), indent=2) + "\n")
         launched_at = time.time()
-        if self.keys is None:
-            print(f"swarmrt: plain mode: any local process can join this run on "
-                  f"{self.endpoint} and publish on any key; `swarmrt up --secure` gives every "
-                  "role a certificate and the router an access control", file=sys.stderr)
         self._plan_children()
         started = time.perf_counter()
         info = {"run_id": self.run_id, "endpoint": self.endpoint, "launcher_pid": os.getpid(),
@@ -187,6 +198,12 @@ class Launcher:
         with stop_signals():
             try:
                 self._start_router()
+                info["endpoint"] = self.endpoint  # another port, if the first was taken
+                if self.keys is None:
+                    print(f"swarmrt: plain mode: any local process can join this run on "
+                          f"{self.endpoint} and publish on any key; `swarmrt up --secure` "
+                          "gives every role a certificate and the router an access control",
+                          file=sys.stderr)
                 # Fill the kernel cache before any role starts: a robot's wait for the sim's
                 # join answer is bounded by ready_timeout, and on a fresh machine compiling
                 # the kernels alone can take longer (a first `make run` lost every robot that
@@ -233,22 +250,86 @@ class Launcher:
         return result
 
     def _start_router(self) -> None:
-        """Start the router and wait until it listens; RunFailed, naming its log and the
-        log's last line, when it exits first or does not listen within ROUTER_START s."""
-        from swarmrt.runtime.bus.transport import ListenerExited, wait_listening
+        """Start the router and wait until it reports that it listens (on the pipe
+        ``SWARMRT_READY_FD`` names: its session is open, so the listener at the port is its
+        own; a TCP connect would be answered by any process that took the port). The port is
+        the launcher's choice, so one taken by another process before the router bound it is
+        replaced by another free one, PORT_ATTEMPTS ports in all. RunFailed, naming the
+        router's log, when it cannot listen, exits first (with the log's last line), or
+        reports nothing within ROUTER_START s."""
+        from swarmrt.runtime.bus.transport import PORT_ATTEMPTS
 
+        for attempt in range(1, PORT_ATTEMPTS + 1):
+            taken = self._launch_router(append=attempt > 1)
+            if taken is None:
+                return
+            if attempt == PORT_ATTEMPTS:
+                raise RunFailed(
+                    f"the router could not listen on {self.endpoint}: {taken}; "
+                    f"{PORT_ATTEMPTS} ports the OS reported free were each taken by another "
+                    f"process before the router bound them (see "
+                    f"{self.children['router'].log_path})")
+            self.endpoint = self._free_endpoint()
+            self.children.clear()  # every role's --connect names the endpoint
+            self._plan_children()
+
+    def _launch_router(self, append: bool) -> str | None:
+        """One start of the router: None once it listens, its error when its port was in
+        use (it has exited then); RunFailed for anything else."""
         router = self.children["router"]
-        self._start(router)
+        read_fd, write_fd = os.pipe()
         try:
-            wait_listening(self.endpoint, timeout=ROUTER_START,
-                           alive=lambda: router.proc.poll() is None)
-        except ListenerExited:
-            code = router.proc.wait()
+            try:
+                self._start(router, ready_fd=write_fd, append=append)
+            finally:
+                os.close(write_fd)  # the router's copy only: its exit is then our EOF
+            report = self._router_report(router, read_fd)
+        finally:
+            os.close(read_fd)
+        if report is not None and "listening" in report:
+            return None
+        if report is None:  # it exited without a word (or closed the pipe)
+            try:
+                code = router.proc.wait(timeout=STOP_GRACE)
+            except subprocess.TimeoutExpired:
+                raise RunFailed(f"the router closed its report pipe without saying that it "
+                                f"listens on {self.endpoint}; see {router.log_path}") from None
             raise RunFailed(f"the router exited with code {code} before it listened on "
                             f"{self.endpoint}: {last_line(router.log_path)} (see "
-                            f"{router.log_path})") from None
-        except TimeoutError as err:
-            raise RunFailed(f"the router: {err}; see {router.log_path}") from None
+                            f"{router.log_path})")
+        _wait(router.proc, STOP_GRACE)  # it exits right after it reported
+        if router.proc.poll() is None:
+            _signal(router.proc, signal.SIGKILL)
+        code = router.proc.wait()
+        if report.get("in_use") is True:
+            return str(report.get("error"))
+        raise RunFailed(f"the router exited with code {code} before it listened on "
+                        f"{self.endpoint}: {report.get('error')} (see {router.log_path})")
+
+    def _router_report(self, router: Child, fd: int) -> dict[str, Any] | None:
+        """The router's one-line JSON report on ``fd``, as soon as it is written; None when
+        the router exits (or closes the pipe) without one; RunFailed after ROUTER_START s."""
+        deadline = time.monotonic() + ROUTER_START
+        data = b""
+        while b"\n" not in data:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise RunFailed(f"the router did not report that it listens on "
+                                f"{self.endpoint} within {ROUTER_START:.0f} s; see "
+                                f"{router.log_path}")
+            readable, _, _ = select.select([fd], [], [], min(left, 0.5))
+            if readable:
+                chunk = os.read(fd, 4096)
+                if not chunk:
+                    break  # EOF: it exited, or closed the pipe
+                data += chunk
+            elif router.proc.poll() is not None:
+                break  # exited, though something else still holds the pipe
+        try:
+            report = json.loads(data.split(b"\n", 1)[0])
+        except ValueError:
+            return None
+        return report if isinstance(report, dict) else None
 
     def _telemetry_stats(self) -> dict[str, Any] | None:
         """The telemetry process's counts (its TELEMETRY_STATS file), if it ran and left them."""

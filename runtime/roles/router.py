@@ -3,7 +3,9 @@ the access control generated from ROUTES, :mod:`swarmrt.runtime.bus.security`)."
 
 from __future__ import annotations
 
+import json
 import logging
+import os
 from pathlib import Path
 from typing import Any
 
@@ -14,6 +16,13 @@ log = logging.getLogger("swarmrt")
 
 ROUTER_GRACE = 2.0
 """Seconds a router with ``--exit-with-sim`` keeps routing after the sim's token vanished."""
+READY_FD_ENV = "SWARMRT_READY_FD"
+"""A file descriptor (the write end of a pipe the launcher passes to its router) on which
+``swarmrt router`` reports, in one JSON line, that it listens, ``{"listening": ENDPOINT}``
+(its Zenoh session is open, so the listener is its own), or why it cannot,
+``{"error": MESSAGE, "in_use": BOOL}``; it closes the descriptor right after. The launcher
+then knows its own router listens, which a TCP connect to the port cannot tell it (another
+process may have taken the port)."""
 PLAIN_WARNING = ("plain mode: no TLS and no access control; any process that reaches {listen} "
                  "can join the run and publish on any key. For a shared network listen on "
                  "tls/... with certificates from `swarmrt keys` (docs/protocol.md, secure mode)")
@@ -56,12 +65,13 @@ def run_router_command(listen: str, exit_with_sim: str | None = None,
     id) until the sim of that run has come and gone, so a compose run ends by itself.
 
     A plain router warns that it is plain once it listens: a router that cannot listen (a
-    port in use) says only that, in one line."""
+    port in use) says only that, in one line. With ``SWARMRT_READY_FD`` it also reports
+    either to that descriptor (:data:`READY_FD_ENV`)."""
     import signal
     import threading
 
     from swarmrt.runtime.bus.keys import Keys
-    from swarmrt.runtime.bus.transport import Router
+    from swarmrt.runtime.bus.transport import ListenFailed, Router
 
     stop = threading.Event()
     seen: list[bool] = []
@@ -76,7 +86,14 @@ def run_router_command(listen: str, exit_with_sim: str | None = None,
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    with Router(listen, tls, access_control) as router:
+    try:
+        opened = Router(listen, tls, access_control)
+    except (ValueError, OSError) as err:  # ListenFailed; a bad endpoint or certificate
+        report_ready({"error": str(err), "in_use": isinstance(err, ListenFailed)
+                      and err.in_use})
+        raise
+    report_ready({"listening": listen})
+    with opened as router:
         if tls is None:
             log.warning(PLAIN_WARNING.format(listen=listen))
         if exit_with_sim is None:
@@ -88,3 +105,17 @@ def run_router_command(listen: str, exit_with_sim: str | None = None,
         while not stop.wait(0.2):
             pass
     return 0
+
+
+def report_ready(fields: dict[str, Any]) -> None:
+    """Write ``fields`` as one JSON line to the descriptor ``SWARMRT_READY_FD`` names, if any,
+    and close it; only the first call writes. A descriptor that cannot be written (the
+    launcher is gone) costs a warning, never the router."""
+    fd = os.environ.pop(READY_FD_ENV, None)
+    if fd is None:
+        return
+    try:
+        with os.fdopen(int(fd), "w", encoding="utf-8") as pipe:
+            pipe.write(json.dumps(fields) + "\n")
+    except (OSError, ValueError) as err:
+        log.warning("%s=%s: cannot report to it: %s", READY_FD_ENV, fd, err)

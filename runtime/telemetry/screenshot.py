@@ -117,8 +117,28 @@ def render_rrd(
         home = Path(tmp)
         env = _private_env(home)
         _disable_analytics(env)
-        port = free_port(BIND)
         stderr = home / "viewer.log"
+        viewer, port = _start_viewer(env, stderr, size, renderer)
+        try:
+            client = ViewerClient(f"rerun+http://{BIND}:{port}/proxy")
+            return _render(client, rrd, step, Path(png))
+        except RenderError:
+            raise
+        except RuntimeError as exc:  # ViewerClient: no answer within 15 s, or a refused request
+            raise RenderError(f"the headless rerun viewer failed: {exc}; {_tail(stderr)}") from exc
+        finally:
+            _stop(viewer)
+
+
+def _start_viewer(env: dict[str, str], stderr: Path, size: tuple[int, int],
+                  renderer: str | None) -> tuple[subprocess.Popen[bytes], int]:
+    """Start the headless viewer on a free port and wait until it listens there: (viewer,
+    port). A port another process took before the viewer bound it (the viewer does not exit
+    then: it waits, and the other process would answer for it) is replaced by another free
+    one, PORT_ATTEMPTS ports in all."""
+    width, height = size
+    for attempt in range(1, PORT_ATTEMPTS + 1):
+        port = free_port(BIND)
         args = [
             *rerun_command(),
             "--headless",
@@ -142,14 +162,25 @@ def render_rrd(
             )
         try:
             _wait_listening(viewer, port, stderr)
-            client = ViewerClient(f"rerun+http://{BIND}:{port}/proxy")
-            return _render(client, rrd, step, Path(png))
-        except RenderError:
-            raise
-        except RuntimeError as exc:  # ViewerClient: no answer within 15 s, or a refused request
-            raise RenderError(f"the headless rerun viewer failed: {exc}; {_tail(stderr)}") from exc
-        finally:
+        except _PortTaken as err:
             _stop(viewer)
+            if attempt == PORT_ATTEMPTS:
+                raise RenderError(f"{err}; {PORT_ATTEMPTS} ports the OS reported free were "
+                                  "each taken before the viewer bound them") from None
+            continue
+        except BaseException:
+            _stop(viewer)
+            raise
+        return viewer, port
+    raise AssertionError("unreachable")
+
+
+PORT_ATTEMPTS = 3
+"""Free ports tried for the viewer (another only when one was taken by another process)."""
+
+
+class _PortTaken(RuntimeError):
+    """Another process listens on the port chosen for the viewer."""
 
 
 def _private_env(home: Path) -> dict[str, str]:
@@ -186,9 +217,21 @@ def _disable_analytics(env: dict[str, str]) -> None:
 
 
 def _wait_listening(viewer: subprocess.Popen[bytes], port: int, stderr: Path) -> None:
-    """Wait until the viewer accepts connections on ``port``; say why when it exits instead."""
+    """Wait until the viewer accepts connections on ``port``; say why when it exits instead.
+
+    ``reachable`` proves only that *some* process accepts TCP connections on the port: the
+    port was free when chosen, and another process may have taken it since. So where the
+    system says whose listener it is (Linux ``/proc``), it must be the viewer's; another's is
+    _PortTaken. Elsewhere an answer on the port is taken to be the viewer's."""
     deadline = time.monotonic() + START_TIMEOUT_S
-    while not reachable(BIND, port):
+    while True:
+        if reachable(BIND, port):
+            owner = listener_is(viewer.pid, port)
+            if owner is None or owner:
+                return
+            if viewer.poll() is None:  # it cannot bind the port now, and does not exit
+                raise _PortTaken(f"port {port} on {BIND} was taken by another process before "
+                                 "the headless rerun viewer listened on it")
         if viewer.poll() is not None:
             raise RenderError(
                 f"the headless rerun viewer exited with code {viewer.returncode}: "
@@ -201,6 +244,37 @@ def _wait_listening(viewer: subprocess.Popen[bytes], port: int, stderr: Path) ->
                 f"{START_TIMEOUT_S:.0f} s: {_tail(stderr)}"
             )
         time.sleep(0.2)
+
+
+def listener_is(pid: int, port: int) -> bool | None:
+    """Whether the TCP socket listening on ``port`` (any address) belongs to process ``pid``:
+    True, False (another process's), or None when this system cannot tell (no Linux
+    ``/proc``, the process's descriptors cannot be read, or nothing listens there now)."""
+    inodes: set[str] = set()
+    tables = 0
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        try:
+            rows = Path(table).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        tables += 1
+        for row in rows:
+            fields = row.split()  # sl local rem st tx:rx tr:when retr uid timeout inode
+            if len(fields) > 9 and fields[3] == "0A" \
+                    and int(fields[1].rpartition(":")[2], 16) == port:
+                inodes.add(fields[9])
+    if not tables or not inodes:
+        return None
+    try:
+        fds = os.listdir(f"/proc/{pid}/fd")
+    except OSError:
+        return None
+    for fd in fds:
+        with contextlib.suppress(OSError):
+            if os.readlink(f"/proc/{pid}/fd/{fd}").removeprefix("socket:[").rstrip("]") \
+                    in inodes:
+                return True
+    return False
 
 
 def _render(client: ViewerClient, rrd: Path, step: int, png: Path) -> Rendered:
