@@ -9,7 +9,8 @@ Sections and their fields are the dataclasses of the levels (documented there):
 - ``[levy]``, ``[frontier]``: the reference methods' parameters
   (:class:`swarmrt.agents.levy.LevyParams`, :class:`swarmrt.agents.frontier.FrontierParams`),
 - ``[[impairment]]``: rules of :mod:`swarmrt.runtime.bus.impairment` (a list of tables),
-- ``[policy]``: :class:`PolicySection` (Method C's learned policy),
+- ``[policy]``: :class:`PolicySection` (Method C's learned policy; a relative ``file`` is
+  relative to the config file that names it, :func:`resolve_policy_file`),
 - ``[telemetry]``: :class:`TelemetrySection`,
 - ``[runtime]``: :class:`RuntimeSection` (distributed-mode timeouts).
 
@@ -75,7 +76,9 @@ class PolicySection:
 
     file: str = ""
     """The exported policy (.npz); empty: the one shipped with swarmrt
-    (swarmrt/agents/policies/method_c.npz)."""
+    (swarmrt/agents/policies/method_c.npz). A relative path is relative to the config file
+    that names it, else (older configs) to the current directory
+    (:func:`resolve_policy_file`)."""
 
 
 @dataclass(frozen=True)
@@ -357,11 +360,49 @@ def read_toml(path: str | Path, what: str, error: type[ValueError] = ConfigError
         raise error(f"{what} {path} is not valid TOML: {err}") from None
 
 
+def resolve_policy_file(data: dict[str, Any], source: str | Path, needed: bool,
+                        error: type[ValueError] = ConfigError) -> dict[str, Any]:
+    """``data`` (a TOML file's, TOML-shaped) with its ``[policy] file`` as the run opens it.
+
+    Relative to the file that names it, ``source``, as a study's scenario configs and a ROS
+    map's image are (a map file in ``[run] env`` or an ``envs`` list, and an output directory,
+    are relative to the current directory, as the command line's). An absolute path, an empty one
+    (the shipped policy) and a malformed one (:func:`from_dict` names it) stay as they are.
+    A relative path that is not beside ``source`` but is in the current directory stays as
+    written: configs written before this rule named paths relative to the current directory
+    (the repository's root). When it is in neither place and ``needed`` (the run is Method
+    C), ``error`` names both places; otherwise it stays as written (nothing reads it).
+    The path is kept relative (``source``'s directory joined with it), so the config's hash
+    does not depend on where the checkout is."""
+    policy = data.get("policy")
+    if not isinstance(policy, dict) or not isinstance(policy.get("file"), str):
+        return data
+    given = policy["file"]
+    path = Path(given)
+    if not given.strip() or path.is_absolute():
+        return data
+    beside = Path(source).parent / path
+    if beside.exists():
+        return {**data, "policy": {**policy, "file": str(beside)}}
+    if path.exists() or not needed:
+        return data
+    raise error(f"[policy] file = {given!r} exists neither relative to the config file ({beside}) "
+                f"nor to the current directory ({Path.cwd() / path}); give a path relative to "
+                f"the config file, or train one (`swarmrt train`)")
+
+
+def _method(data: dict[str, Any]) -> Any:
+    run = data.get("run")
+    return run.get("method", RunSection.method) if isinstance(run, dict) else None
+
+
 def load(path: str | Path | None = None, overrides: dict[str, dict[str, Any]] | None = None
          ) -> RunConfig:
     """Load a TOML config file, or a run's config.json or replay.json (the run config it
     wrote: ``--config results/b/config.json`` runs it again), or the defaults; apply
-    command-line overrides."""
+    command-line overrides. A TOML file's ``[policy] file`` is relative to it
+    (:func:`resolve_policy_file`); a run's config.json holds the path as that run resolved it
+    (relative to the directory it ran in)."""
     data: dict[str, Any] = {} if path is None else \
         read_json(path, "config file") if Path(path).suffix == ".json" else \
         read_toml(path, "config file")
@@ -370,6 +411,8 @@ def load(path: str | Path | None = None, overrides: dict[str, dict[str, Any]] | 
             if not isinstance(data.setdefault(section, {}), dict):
                 raise ConfigError(f"[{section}] must be a table, got {data[section]!r}")
             data[section] = {**data[section], **values}
+        if path is not None and Path(path).suffix != ".json":
+            data = resolve_policy_file(data, path, needed=_method(data) == "C")
         return from_dict(data)
     except ConfigError as err:
         where = f"{path}: " if path is not None else ""

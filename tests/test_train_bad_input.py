@@ -102,7 +102,8 @@ def test_a_diverging_loss_stops_in_one_line_and_keeps_the_last_finite_checkpoint
     assert "swarmrt train: error: training diverged at episode 2 (" in line
     assert "_loss inf" in line or "_loss nan" in line or "loss nan" in line
     assert "lower [a2c] learning_rate or the [reward] weights" in line
-    assert "keeps the checkpoint and policy of episode 1" in line
+    assert f"kept {out / 'checkpoint.pt'} and {out / 'policy.npz'} (episode 1, the last " \
+           "finished one)" in line
     state = checkpoint(out)
     assert state["episode"] == 1 and all_finite(state)
     weights = [v for v in policy_arrays(out).values() if v.dtype.kind == "f"]
@@ -128,7 +129,8 @@ def test_divergence_between_checkpoints_saves_the_last_finished_episode(
     cfg = config(tmp_path, train={"checkpoint_every": 5})
     assert main(["train", "--config", str(cfg), "--out", str(out)]) == 2
     line = one_error_line(capsys.readouterr().err)
-    assert "diverged at episode 3" in line and "policy of episode 2" in line
+    assert "diverged at episode 3" in line
+    assert f"kept {out / 'checkpoint.pt'} and {out / 'policy.npz'} (episode 2," in line
     assert checkpoint(out)["episode"] == 2
     assert curve(out) == curve(reference["two"])
     a, b = policy_arrays(out), policy_arrays(reference["two"])

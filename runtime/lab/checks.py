@@ -10,6 +10,16 @@ from typing import Any
 from swarmrt.runtime.config import ConfigError
 from swarmrt.sim.maps import BUILTIN_NAMES, GridMap, MapError, names_map_file, resolve_env
 
+MAX_RUNS = 1_000_000
+"""Most runs (episodes x methods x environments, x conditions in a study) one experiment or
+study may hold: each is a run file in OUT/runs and an entry of the plan made before the first
+run starts. experiments/comm.toml, the largest shipped, has 7440."""
+MAX_WORLD_STEPS = 10_000_000_000
+"""Most world-steps (runs x steps) one experiment or study may take: experiments/comm.toml's
+7.1 million (7440 runs of 956 steps) took 21 min on 2 workers, so this bound is about three
+weeks of that machine; more would run for months or years. ``swarmrt study --estimate``
+times a study that is within it."""
+
 
 def env_label(spec: str) -> str:
     """An environment as the lab names it: built-in names upper-cased, anything else (a map
@@ -95,3 +105,29 @@ def check_names(where: str, value: Any, allowed: tuple[str, ...] | None = None,
         if allowed is not None and v not in allowed:
             raise error(f"{where}: unknown {v!r}; expected one of {', '.join(allowed)}")
     return tuple(value)
+
+
+def check_sweep(what: str, factors: list[tuple[int, str]], steps: int | None = None,
+                error: type[ConfigError] = ConfigError, extra: tuple[int, str] | None = None
+                ) -> int:
+    """The runs of a sweep, the product of ``factors`` ((count, what it counts), e.g.
+    ``(20, "episodes")``) plus ``extra`` (count, what) if given; ``error`` naming every factor
+    if they exceed :data:`MAX_RUNS`, or, with ``steps``, runs x steps exceed
+    :data:`MAX_WORLD_STEPS`. Checked before anything is planned or run."""
+    runs = 1
+    for count, _ in factors:
+        runs *= count
+    shown = " x ".join(f"{count:,} {name}" for count, name in factors)
+    if extra is not None:
+        runs += extra[0]
+        shown = f"{shown} + {extra[0]:,} {extra[1]}"
+    if runs > MAX_RUNS:
+        names = [name for _, name in [*factors, *([extra] if extra else [])]]
+        fewer = names[0] if len(names) == 1 else f"{', '.join(names[:-1])} or {names[-1]}"
+        raise error(f"{what} of {shown} = {runs:,} runs is more than {MAX_RUNS:,} (MAX_RUNS); "
+                    f"use fewer {fewer}")
+    if steps is not None and runs * steps > MAX_WORLD_STEPS:
+        raise error(f"{what} of {runs:,} runs x {steps:,} steps = {runs * steps:,} world-steps "
+                    f"is more than {MAX_WORLD_STEPS:,} (MAX_WORLD_STEPS, weeks of a 2-core "
+                    f"machine); use fewer runs or steps")
+    return runs

@@ -17,7 +17,11 @@ every run) plus an ``[experiment]`` table:
 
 Every run uses the fast path (the reference methods' runner for ``levy`` and ``frontier``),
 with any ``[[impairment]]`` the config has; ``[run]`` must not set ``method``, ``env`` or
-``seed`` (the experiment sets them per run).
+``seed`` (the experiment sets them per run). A ``[policy] file`` is relative to the config
+file (:func:`~swarmrt.runtime.config.resolve_policy_file`). An experiment of more than
+:data:`~swarmrt.runtime.lab.checks.MAX_RUNS` runs (episodes x methods x environments) or
+:data:`~swarmrt.runtime.lab.checks.MAX_WORLD_STEPS` world-steps is refused before anything
+runs.
 
 Outputs in OUT:
 
@@ -57,11 +61,18 @@ import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, TextIO
 
 import numpy as np
 
-from swarmrt.runtime.config import METHODS, ConfigError, RunConfig, from_dict, read_toml
+from swarmrt.runtime.config import (
+    METHODS,
+    ConfigError,
+    RunConfig,
+    from_dict,
+    read_toml,
+    resolve_policy_file,
+)
 from swarmrt.runtime.episode.record import EpisodeRecord
 from swarmrt.runtime.files import write_atomic
 from swarmrt.runtime.interrupt import stop_signals
@@ -69,12 +80,18 @@ from swarmrt.runtime.lab.checks import (
     check_envs,
     check_int,
     check_names,
+    check_sweep,
     env_slug,
 )
 from swarmrt.runtime.lab.manifest import code_fingerprint, record_entries, recorded_entries
 from swarmrt.runtime.lab.stats import mann_whitney_u, quartiles
 from swarmrt.runtime.progress import Progress
 from swarmrt.sim.maps import MapError, names_map_file, parse_ros_yaml, resolve_env
+
+if TYPE_CHECKING:
+    from swarmrt.runtime.episode.baselines import BaselineRunner
+    from swarmrt.runtime.episode.fast import FastRunner
+    from swarmrt.sim.world import World
 
 DEFAULT_SEED = 1000
 DEFAULT_BATCH = 20
@@ -147,6 +164,11 @@ def _names(where: str, value: Any) -> list[str]:
     return list(check_names(where, value, error=ExperimentError))
 
 
+def _check_runs(episodes: int, methods: int, envs: int, steps: int | None = None) -> None:
+    check_sweep("an experiment", [(episodes, "episodes"), (methods, "methods"),
+                                  (envs, "environments")], steps, ExperimentError)
+
+
 def experiment_from_dict(data: dict[str, Any], source: Path, episodes: int | None = None,
                          steps: int | None = None, out: Path | None = None) -> Experiment:
     """Validate TOML-shaped experiment data; keyword arguments override the file."""
@@ -167,10 +189,12 @@ def experiment_from_dict(data: dict[str, Any], source: Path, episodes: int | Non
         if m not in METHODS:
             raise ExperimentError(f"[experiment] methods: unknown method {m!r}; expected one "
                                   f"of {', '.join(METHODS)}")
-    envs = check_envs("[experiment] envs", exp["envs"], ExperimentError)
     n_episodes = _int("[experiment] episodes", exp["episodes"], 1, 100_000)
     if episodes is not None:
         n_episodes = _int("--episodes", episodes, 1, 100_000)
+    if isinstance(exp["envs"], list):  # before each environment's map is made
+        _check_runs(n_episodes, len(methods), len(exp["envs"]))
+    envs = check_envs("[experiment] envs", exp["envs"], ExperimentError)
     seed = _int("[experiment] seed", exp.get("seed", DEFAULT_SEED), 0, 2**62)
     batch = _int("[experiment] batch", exp.get("batch", DEFAULT_BATCH), 1, 4096)
     out_value = exp.get("out", f"results/{source.stem}")
@@ -180,6 +204,7 @@ def experiment_from_dict(data: dict[str, Any], source: Path, episodes: int | Non
     sections = {k: v for k, v in data.items() if k != "experiment"
                 and not (k == "impairment" and v == [])}
     refuse_unused_sections(sections, "an experiment")
+    sections = resolve_policy_file(sections, source, "C" in methods, ExperimentError)
     run = sections.get("run", {})
     if not isinstance(run, dict):
         raise ExperimentError(f"[run] must be a table, got {run!r}")
@@ -198,6 +223,7 @@ def experiment_from_dict(data: dict[str, Any], source: Path, episodes: int | Non
         n_steps = _int("[experiment] steps", exp["steps"], 1, 10_000_000)
     if steps is not None:
         n_steps = _int("--steps", steps, 1, 10_000_000)
+    _check_runs(n_episodes, len(methods), len(envs), n_steps)
     return Experiment(source=source, methods=tuple(methods), envs=tuple(envs),
                       episodes=n_episodes, seed=seed,
                       out=Path(out) if out is not None else Path(out_value),
@@ -361,7 +387,8 @@ def report_progress(ident: int, world_steps: int) -> None:
 
 
 def step_batch(ident: int, config: dict[str, Any], env: str, seeds: list[int], steps: int,
-               progress: Callable[[int, int], None] | None = None):
+               progress: Callable[[int, int], None] | None = None
+               ) -> tuple[FastRunner | BaselineRunner, list[EpisodeRecord], float]:
     """Step the episodes of ``seeds`` together in one batched runner for ``steps`` steps;
     returns (runner, records, wall seconds). ``progress(ident, world-steps done)`` (default:
     the pool's queue, if any) is called every 50 steps."""
@@ -370,7 +397,7 @@ def step_batch(ident: int, config: dict[str, Any], env: str, seeds: list[int], s
     report = progress or report_progress
     width = len(seeds)
 
-    def on_step(t: int, world, rec, links) -> None:
+    def on_step(t: int, world: World, rec: EpisodeRecord, links: dict) -> None:
         if t % 50 == 0 or t == steps:
             report(ident, t * width)
 
@@ -489,7 +516,7 @@ def read_run(path: Path, keys: tuple[str, ...] = RUN_KEYS) -> tuple[dict[str, An
 
 
 def _finished(path: Path, expected_hash: str, out: Path, pair: str,
-              keys: tuple[str, ...] = RUN_KEYS, stream=None) -> bool:
+              keys: tuple[str, ...] = RUN_KEYS, stream: TextIO | None = None) -> bool:
     """Whether the run file ``path`` is a whole run of the config hashed ``expected_hash``
     (another config's: an error). One that cannot be read is not done: it is named on
     ``stream`` (default stderr) and run again."""
@@ -504,7 +531,7 @@ def _finished(path: Path, expected_hash: str, out: Path, pair: str,
     return True
 
 
-def _rerun_note(path: Path, why: str, stream=None) -> None:
+def _rerun_note(path: Path, why: str, stream: TextIO | None = None) -> None:
     print(f"{path}: unreadable ({why}); running it again",
           file=stream if stream is not None else sys.stderr)
 
@@ -535,7 +562,8 @@ def split_runs(seeds: list[tuple[int, int]], batch: int) -> list[list[tuple[int,
     return [seeds[i : i + size] for i in range(0, len(seeds), size)]
 
 
-def plan_tasks(exp: Experiment, workers: int, stream=None) -> tuple[list[Task], int]:
+def plan_tasks(exp: Experiment, workers: int, stream: TextIO | None = None
+               ) -> tuple[list[Task], int]:
     """The tasks still to run and the number of runs already finished.
 
     Checks OUT against the experiment's configs first (an error if they differ); a run file
@@ -583,7 +611,8 @@ def plan_tasks(exp: Experiment, workers: int, stream=None) -> tuple[list[Task], 
 class RunProgress:
     """World-steps done per task, and runs written, shown as one :class:`Progress`."""
 
-    def __init__(self, total_runs: int, done_runs: int, total_work: int, stream=None,
+    def __init__(self, total_runs: int, done_runs: int, total_work: int,
+                 stream: TextIO | None = None,
                  desc: str = "experiment") -> None:
         self.total_runs = total_runs
         self.done_runs = done_runs
@@ -655,7 +684,7 @@ def _execute(tasks: list, workers: int, bar: RunProgress,
 
 def run_experiment(config_path: str | Path, out: Path | None = None, workers: int | None = None,
                    episodes: int | None = None, steps: int | None = None,
-                   progress_stream=None) -> dict[str, Any]:
+                   progress_stream: TextIO | None = None) -> dict[str, Any]:
     """Run (or resume) an experiment and write its summary and figures.
 
     Returns ``{"out", "executed", "skipped", "wall_seconds", "summary"}``: runs executed by
@@ -804,8 +833,10 @@ def versus(results: list[dict[str, Any]], other: list[dict[str, Any]], name: str
             "p": mann_whitney_u(rates, base).p, "t50_p": t50_p}
 
 
-def _pct(x: float | None, digits: int = 1) -> str:
-    return "–" if x is None else f"{x * 100:.{digits}f}%"
+def percent(x: float | None, digits: int = 1, unit: str = "%") -> str:
+    """A rate as the lab's tables print it: ``0.1234`` -> ``12.3%`` (``digits`` decimals;
+    ``unit=""`` for a column whose header carries the %), None -> ``–``."""
+    return "–" if x is None else f"{x * 100:.{digits}f}{unit}"
 
 
 def _steps(s: dict[str, Any]) -> str:
@@ -844,8 +875,9 @@ def markdown_summary(summary: dict[str, Any]) -> str:
             mw = r["mann_whitney_vs_A"]
             p = "–" if mw is None else f"{mw['p']:.2g} ({mw['method']})"
             lines.append(
-                f"| {env} | {method} | {_n(r)} | {_pct(f['mean'])} | {_pct(f['median'])} | "
-                f"{f['iqr'] * 100:.1f} ({_pct(f['q1'])}–{_pct(f['q3'])}) | {pts} | {rel} | "
+                f"| {env} | {method} | {_n(r)} | {percent(f['mean'])} | "
+                f"{percent(f['median'])} | "
+                f"{f['iqr'] * 100:.1f} ({percent(f['q1'])}–{percent(f['q3'])}) | {pts} | {rel} | "
                 f"{med_pts} | {p} | {_steps(r['steps_to_50'])} | {_steps(r['steps_to_80'])} | "
                 f"{r['efficiency_mean']:.3g} | {r['stalled']}/{r['n']} |")
     lines += [

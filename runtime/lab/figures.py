@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import matplotlib
 
@@ -22,6 +23,9 @@ from swarmrt.runtime.episode.record import EpisodeRecord
 from swarmrt.runtime.files import atomic_path
 from swarmrt.sim.maps import GridMap
 
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
 METHOD_COLOURS = {"A": "#4c72b0", "B": "#dd8452", "C": "#55a868", "random": "#8c8c8c",
                   "levy": "#8172b3", "frontier": "#937860"}
 """One colour per method, the same in every figure."""
@@ -32,7 +36,7 @@ def method_colour(method: str) -> str:
     return METHOD_COLOURS.get(method, "#8c8c8c")
 
 
-def save_figure(fig, path: Path) -> None:
+def save_figure(fig: Figure, path: Path) -> None:
     """Write ``fig`` to ``path`` (a temporary name, then renamed) and close it."""
     try:
         with atomic_path(path) as tmp:
@@ -41,7 +45,7 @@ def save_figure(fig, path: Path) -> None:
         plt.close(fig)
 
 
-def _panels(n: int, height: float):
+def _panels(n: int, height: float) -> tuple[Figure, np.ndarray]:
     fig, axes = plt.subplots(1, n, figsize=(4.2 * n + 0.6, height), dpi=120, squeeze=False,
                              sharey=True)
     return fig, axes[0]

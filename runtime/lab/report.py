@@ -26,7 +26,7 @@ import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import matplotlib
 
@@ -36,10 +36,14 @@ import numpy as np
 
 from swarmrt.runtime.files import write_atomic
 from swarmrt.runtime.lab.checks import check_int, check_names, check_numbers
-from swarmrt.runtime.lab.experiment import _median_reached, _steps
+from swarmrt.runtime.lab.experiment import _median_reached, _steps, percent
 from swarmrt.runtime.lab.figures import method_colour, save_figure
 from swarmrt.runtime.lab.stats import holm, mann_whitney_u, quartiles, wilcoxon_signed_rank
 from swarmrt.runtime.lab.study import CLEAN, StudyError, keeps_timelines, read_study_run
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
 
 ALPHA = 0.05
 """The significance level of the findings (after Holm's correction where many tests)."""
@@ -338,21 +342,21 @@ def paired_change(res: Results, scenario: str, env: str, method: str
 # -- figures -----------------------------------------------------------------------------------
 
 
-def _panels(n: int, rows: int = 1, height: float = 3.6):
+def _panels(n: int, rows: int = 1, height: float = 3.6) -> tuple[Figure, np.ndarray]:
     fig, axes = plt.subplots(rows, n, figsize=(4.4 * n + 0.6, height * rows), dpi=110,
                              squeeze=False)
     return fig, axes
 
 
-def _legend(ax, **style: Any) -> None:
+def _legend(ax: Axes, **style: Any) -> None:
     """The legend of ``ax``, if anything drawn on it has a label (a study without the cells
     of a figure draws none)."""
     if ax.get_legend_handles_labels()[0]:
         ax.legend(**style)
 
 
-def _band(ax, x, samples: list[np.ndarray], colour: str, style: str, label: str,
-          scale: float = 100.0) -> None:
+def _band(ax: Axes, x: Iterable[float], samples: list[np.ndarray], colour: str,
+          style: str, label: str, scale: float = 100.0) -> None:
     keep = [(xi, s) for xi, s in zip(x, samples, strict=True) if len(s)]
     if not keep:
         return
@@ -362,7 +366,7 @@ def _band(ax, x, samples: list[np.ndarray], colour: str, style: str, label: str,
     ax.plot(xs, q[:, 1], style, color=colour, marker="o", markersize=3.5, label=label)
 
 
-def _references(ax, res: Results, env: str) -> None:
+def _references(ax: Axes, res: Results, env: str) -> None:
     for m in res.study["references"]:
         values = res.finals(CLEAN, env, m)
         if len(values):
@@ -574,10 +578,6 @@ def figure_partitions(res: Results, path: Path) -> None:
 # -- the page ----------------------------------------------------------------------------------
 
 
-def _pct(x: float | None) -> str:
-    return "–" if x is None else f"{x * 100:.1f}"
-
-
 def _p(p: float | None) -> str:
     return "–" if p is None else (f"{p:.2g}" if p >= 1e-4 else "<1e-4")
 
@@ -587,7 +587,8 @@ def _cell_stats(res: Results, slug: str, env: str, method: str) -> str:
     s = summary(r["result"]["final_exploration_rate"] for r in runs)
     if s is None:
         return "–"
-    return f"{_pct(s['median'])} [{_pct(s['q1'])}–{_pct(s['q3'])}]"
+    median, q1, q3 = (percent(s[k], unit="") for k in ("median", "q1", "q3"))
+    return f"{median} [{q1}–{q3}]"
 
 
 def _where_it_breaks(line: list[Comparison], key: str, what: str,
@@ -760,7 +761,7 @@ def reference_table(res: Results) -> list[str]:
                 continue
             reached = _median_reached([r["result"]["steps_to_50"] for r in runs])
             lines.append(_row([env, m, s["n"], _cell_stats(res, CLEAN, env, m),
-                               _pct(s["mean"]), _steps(reached)]))
+                               percent(s["mean"], unit=""), _steps(reached)]))
     return lines
 
 

@@ -16,7 +16,14 @@ study config (``experiments/comm.toml``) says which conditions to run:
   config) whose ``[[impairment]]`` rules (and any other sections) make one *scenario*: the
   geometry radio, or a partition. A scenario's *window* is from the earliest ``from_step`` to
   the latest ``to_step`` of its partition rules;
-- any other run-config section applies to every run.
+- any other run-config section applies to every run; a ``[policy] file`` (here or in a
+  scenario's config) is relative to the file that names it
+  (:func:`~swarmrt.runtime.config.resolve_policy_file`).
+
+A study of more than :data:`~swarmrt.runtime.lab.checks.MAX_RUNS` runs (episodes x
+conditions x environments x methods, plus the references') or
+:data:`~swarmrt.runtime.lab.checks.MAX_WORLD_STEPS` world-steps is refused before its
+conditions are made.
 
 A *cell* is (condition, environment, method); every run is the fast path
 (:func:`swarmrt.runtime.episode.baselines.batched_runner`), impaired where the condition says.
@@ -51,7 +58,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 import numpy as np
 
@@ -64,6 +71,7 @@ from swarmrt.runtime.config import (
     RunConfig,
     from_dict,
     read_toml,
+    resolve_policy_file,
 )
 from swarmrt.runtime.episode.record import EpisodeRecord
 from swarmrt.runtime.files import write_atomic
@@ -72,6 +80,7 @@ from swarmrt.runtime.lab.checks import (
     check_int,
     check_names,
     check_numbers,
+    check_sweep,
 )
 from swarmrt.runtime.lab.experiment import (
     RunProgress,
@@ -305,7 +314,8 @@ def _grid(data: Any) -> dict[str, Any]:
     return grid
 
 
-def _scenarios(data: Any, base: Path) -> tuple[tuple[str, dict[str, Any]], ...]:
+def _scenarios(data: Any, base: Path, needs_policy: bool = False
+               ) -> tuple[tuple[str, dict[str, Any]], ...]:
     if not isinstance(data, list):
         raise StudyError(f"[[study.scenario]] must be a list of tables, got {data!r}")
     out = []
@@ -326,6 +336,7 @@ def _scenarios(data: Any, base: Path) -> tuple[tuple[str, dict[str, Any]], ...]:
         if clash:
             raise StudyError(f"{path}: [run] {clash[0]} is set by the study; remove it")
         try:
+            sections = resolve_policy_file(sections, path, needs_policy)
             from_dict(sections)
             rule_window(sections)
         except (ConfigError, RuleError) as err:
@@ -335,6 +346,26 @@ def _scenarios(data: Any, base: Path) -> tuple[tuple[str, dict[str, Any]], ...]:
     if len(set(names)) != len(names):
         raise StudyError(f"[[study.scenario]] names a scenario twice: {names}")
     return tuple(out)
+
+
+def grid_size(grid: dict[str, Any]) -> int:
+    """The grid's conditions (:meth:`Study.conditions` without the scenarios), counted."""
+    loss, delay, bursty = grid["loss"], grid["delay"], grid["bursty"]
+    both = True in bursty and False in bursty
+    return len(loss) * len(delay) * len(bursty) - (len(delay) if both and 0.0 in loss else 0)
+
+
+def _check_runs(episodes: int, grid: dict[str, Any], scenarios: int, envs: int,
+                methods: tuple[str, ...], references: tuple[str, ...],
+                steps: int | None = None) -> None:
+    """Refuse a study of more runs than :data:`~swarmrt.runtime.lab.checks.MAX_RUNS` (or
+    world-steps than ``MAX_WORLD_STEPS``) before its conditions are made."""
+    check_sweep("a study", [(episodes, "episodes"),
+                            (grid_size(grid) + scenarios, "conditions"),
+                            (envs, "environments"), (len(methods), "methods")],
+                steps, StudyError,
+                extra=(episodes * envs * len(references), "reference runs")
+                if references else None)
 
 
 def study_from_dict(data: dict[str, Any], source: Path, episodes: int | None = None,
@@ -364,11 +395,17 @@ def study_from_dict(data: dict[str, Any], source: Path, episodes: int | None = N
         only = None
     references = _names("[study] references", study.get("references", []), REFERENCES,
                         empty=True)
-    envs = check_envs("[study] envs", study["envs"], StudyError)
     n_episodes = _int("[study] episodes", study["episodes"] if episodes is None else episodes,
                       1, 100_000)
+    grid = _grid(study.get("grid", {}))
+    scenarios = study.get("scenario", [])
+    n_scenarios = len(scenarios) if isinstance(scenarios, list) else 0
+    if isinstance(study["envs"], list):  # before each environment's map is made
+        _check_runs(n_episodes, grid, n_scenarios, len(study["envs"]), methods, references)
+    envs = check_envs("[study] envs", study["envs"], StudyError)
     sections = {k: v for k, v in data.items() if k != "study"}
     refuse_unused_sections(sections, "a study", StudyError)
+    sections = resolve_policy_file(sections, source, "C" in methods, StudyError)
     run = sections.get("run", {})
     if not isinstance(run, dict):
         raise StudyError(f"[run] must be a table, got {run!r}")
@@ -380,7 +417,7 @@ def study_from_dict(data: dict[str, Any], source: Path, episodes: int | None = N
     base = from_dict(sections)
     n_steps = _int("[study] steps", study.get("steps", base.run.steps) if steps is None
                    else steps, 1, 10_000_000)
-    grid = _grid(study.get("grid", {}))
+    _check_runs(n_episodes, grid, n_scenarios, len(envs), methods, references, n_steps)
     out_value = study.get("out", f"results/{source.stem}")
     if not isinstance(out_value, str) or not out_value.strip():
         raise StudyError(f"[study] out must be a non-empty path, got {out_value!r}")
@@ -391,7 +428,7 @@ def study_from_dict(data: dict[str, Any], source: Path, episodes: int | None = N
                    out=Path(out) if out is not None else Path(out_value),
                    loss=grid["loss"], delay=grid["delay"], bursty=grid["bursty"],
                    burst_length=grid["burst_length"],
-                   scenarios=_scenarios(study.get("scenario", []), source.parent),
+                   scenarios=_scenarios(scenarios, source.parent, "C" in methods),
                    sections=sections, only=only)
     check_condition_names(result.conditions())
     return result
@@ -583,7 +620,8 @@ def describe(study: Study) -> dict[str, Any]:
             "scenarios": [name for name, _ in study.scenarios]}
 
 
-def plan_study(study: Study, workers: int, stream=None) -> tuple[list[StudyTask], int]:
+def plan_study(study: Study, workers: int, stream: TextIO | None = None
+               ) -> tuple[list[StudyTask], int]:
     """The tasks still to run and the number of runs already finished (checks OUT first); a
     run file that is not whole (:func:`read_study_run`) is named on ``stream`` (default
     stderr) and run again."""
@@ -621,7 +659,8 @@ def plan_study(study: Study, workers: int, stream=None) -> tuple[list[StudyTask]
 
 def run_study(config_path: str | Path, out: Path | None = None, workers: int | None = None,
               episodes: int | None = None, steps: int | None = None,
-              progress_stream=None, only_methods: list[str] | None = None) -> dict[str, Any]:
+              progress_stream: TextIO | None = None, only_methods: list[str] | None = None
+              ) -> dict[str, Any]:
     """Run (or resume) a study; returns ``{"out", "executed", "skipped", "wall_seconds"}``.
     ``only_methods``: run the cells of these methods only (the rest on a later run)."""
     study = load_study(config_path, episodes=episodes, steps=steps, out=out,
@@ -711,7 +750,7 @@ def check_fraction(fraction: float | None, estimate: bool) -> float:
 
 
 def estimate_sweep(study: Study, workers: int = 2, fraction: float = DEFAULT_FRACTION,
-                   stream=None) -> dict[str, Any]:
+                   stream: TextIO | None = None) -> dict[str, Any]:
     """How long every run of the study takes on ``workers`` cores, timed on this machine.
 
     The cells fall into cost classes (:func:`_cost_class`); each class is timed with one

@@ -309,7 +309,9 @@ class SwarmLevelParallelEnv(ParallelEnv):
         self.agents = self.possible_agents[:]
         return self._observe()
 
-    def step(self, actions: dict[str, np.ndarray]):
+    def step(self, actions: dict[str, np.ndarray]
+             ) -> tuple[dict[str, np.ndarray], dict[str, float], dict[str, bool],
+                        dict[str, bool], dict[str, dict]]:
         if self.episode is None or not self.agents:
             raise RuntimeError("call reset() before step()")
         unknown = set(actions) - set(self.agents)

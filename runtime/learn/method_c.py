@@ -35,7 +35,9 @@ numbers may differ on resume (:func:`resume_differences`).
 **Divergence.** Every update checks its loss before the step and the networks after it
 (:func:`~swarmrt.runtime.learn.a2c.broken_network`); the first that is not finite stops
 training with :class:`~swarmrt.runtime.learn.a2c.TrainingDiverged`, and only the last
-finished episode's state (finite) is on disk.
+finished episode's state (finite) is on disk. Its message, and that of a training stopped
+by Ctrl-C, SIGTERM or SIGHUP (:class:`~swarmrt.runtime.interrupt.Interrupted`), names the
+checkpoint file the output dir keeps and the episode it is from (:meth:`Trainer.kept`).
 
 **Validation** (``[train] validate_every``): the policy as deployed (numpy, deterministic
 actions) is run on validation worlds every so many episodes; validation.csv logs its R(T)
@@ -49,6 +51,7 @@ import copy
 import csv
 import json
 import math
+import signal
 import time
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
@@ -70,6 +73,7 @@ from swarmrt.agents.system import DIRECTIVES
 from swarmrt.runtime.config import ConfigError, RunConfig, from_dict, read_toml
 from swarmrt.runtime.episode.fast import FastRunner
 from swarmrt.runtime.files import atomic_path
+from swarmrt.runtime.interrupt import Interrupted, stop_signals
 from swarmrt.runtime.learn.a2c import (
     A2CArgs,
     Agent,
@@ -398,6 +402,9 @@ class Trainer:
         self.seconds = 0.0
         self.curve: list[dict[str, Any]] = []
         self.validations: list[dict[str, Any]] = []
+        self.saved_episode: int | None = None
+        """The episode of the checkpoint on disk (None: this run has written or resumed
+        none)."""
 
     # -- checkpoints ------------------------------------------------------------------------
 
@@ -419,8 +426,16 @@ class Trainer:
         self.out.mkdir(parents=True, exist_ok=True)
         with atomic_path(self.checkpoint_path) as tmp:
             torch.save(self.state(), tmp)
+        self.saved_episode = self.episode
         self.export(self.out / "policy.npz")
         write_curve(self.out, self.curve)
+
+    def kept(self) -> str:
+        """What the output dir keeps for ``--resume``, for the line a stopped training ends
+        with: the checkpoint file and the episode it is from, or that there is none."""
+        if self.saved_episode is None:
+            return f"no checkpoint was written ({self.checkpoint_path} does not exist)"
+        return f"kept {self.checkpoint_path} (episode {self.saved_episode})"
 
     def resume(self) -> None:
         """Continue from the checkpoint in the output directory.
@@ -455,6 +470,7 @@ class Trainer:
             self._adopt(state)
         except (KeyError, TypeError, ValueError, RuntimeError, IndexError) as err:
             raise _unreadable(path, _first_line(err)) from None
+        self.saved_episode = self.episode
 
     def _adopt(self, state: dict[str, Any]) -> None:
         """Continue from ``state`` (a checkpoint's); raises, leaving this trainer as it was,
@@ -512,6 +528,13 @@ class Trainer:
     def train(self, progress: Progress | None = None) -> list[dict[str, Any]]:
         """Train until the budget is spent; returns the learning curve (one row per episode)."""
         total = self.total_episodes()
+        try:
+            self._train(total, progress)
+        except KeyboardInterrupt as err:  # Ctrl-C, or SIGTERM / SIGHUP (stop_signals)
+            raise self._interrupted(err) from None
+        return self.curve
+
+    def _train(self, total: int, progress: Progress | None) -> None:
         unsaved: dict[str, Any] | None = None  # the last episode's state when not on disk
         while self.episode < total:
             started = time.monotonic()
@@ -529,7 +552,6 @@ class Trainer:
             if progress is not None:
                 progress.update_to(self.env_steps, episode=self.episode,
                                    R=f"{row['final_rate_mean']:.1%}")
-        return self.curve
 
     def _save_or_keep(self, total: int) -> dict[str, Any] | None:
         """At an episode end: save when a checkpoint is due (returns None), else return a
@@ -548,11 +570,25 @@ class Trainer:
         if unsaved is not None:
             self._adopt(unsaved)
             self.save()
-        kept = (f"{self.out} keeps the checkpoint and policy of episode {self.episode}"
-                if self.episode else "nothing was written")
+        kept = (f"kept {self.checkpoint_path} and {self.out / 'policy.npz'} (episode "
+                f"{self.saved_episode}, the last finished one)"
+                if self.saved_episode is not None else "nothing was written")
         return TrainingDiverged(f"training diverged at episode {at} ({err}): lower [a2c] "
                                 f"learning_rate or the [reward] weights and start a new "
                                 f"--out; {kept}")
+
+    def _interrupted(self, err: KeyboardInterrupt) -> Interrupted:
+        """The error of a training stopped by a signal: which checkpoint the output dir
+        keeps (training episodes after it are lost; ``--resume`` runs them again)."""
+        signum = getattr(err, "signum", signal.SIGINT)
+        if self.saved_episode is None:
+            detail = f"{self.kept()}: start again without --resume"
+        else:
+            lost = self.episode - self.saved_episode
+            detail = (f"{self.kept()}: --resume continues from there"
+                      + (f" (and runs the {lost} episode{'s' * (lost != 1)} finished after "
+                         f"it again)" if lost > 0 else ""))
+        return Interrupted(signum, detail)
 
     def validate(self) -> dict[str, Any]:
         """Run the current policy as deployed on the validation worlds; keep it as
@@ -798,7 +834,7 @@ def run_training(config: str | Path, out: Path | None = None, resume: bool = Fal
         raise ConfigError(f"{trainer.out} holds a training run ({trainer.checkpoint_path.name});"
                           f" pass --resume to continue it or choose a new --out")
     total = trainer.total_episodes() * cfg.a2c.num_envs * cfg.train.episode_steps
-    with Progress(total, "train", unit="step", quiet=quiet) as progress:
+    with stop_signals(), Progress(total, "train", unit="step", quiet=quiet) as progress:
         progress.update_to(trainer.env_steps)
         curve = trainer.train(progress)
     last = curve[-1] if curve else {}
