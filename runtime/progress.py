@@ -77,8 +77,9 @@ class Progress:
             self.bar = tqdm(total=self.total, desc=desc, unit=unit, file=self.stream,
                             unit_scale=True, mininterval=0.25, **size)
         self.plain = not quiet and self.bar is None and every > 0
-        self.unshown = True
-        """Whether the state has changed since the last plain line (close adds one then)."""
+        self.unshown = False
+        """Whether the state has changed since the last plain line (close adds one then; none
+        when nothing ever happened, e.g. a run that failed before its first step)."""
 
     def update_to(self, done: int, **figures: Any) -> None:
         """``done`` units so far (absolute, not an increment); ``figures`` shown beside."""

@@ -259,8 +259,8 @@ def test_the_launcher_replaces_a_port_taken_before_its_router_bound_it(tmp_path,
 def test_swarmrt_up_whose_ports_are_all_taken_fails_in_one_line(tmp_path, held,
                                                                 monkeypatch) -> None:
     """`swarmrt up` (and `run --mode distributed`) chooses its router's port: every choice
-    taken is one line naming the endpoint, exit 1, no traceback, no other role started.
-    (--quiet: without it, the progress display adds its own last line, "run: 0/10 steps".)"""
+    taken is one line naming the endpoint, exit 1, no traceback, no other role started (and
+    no progress line of a run that never began)."""
     from swarmrt.runtime.cli import main
 
     chooser(monkeypatch, *[held] * PORT_ATTEMPTS)
@@ -268,7 +268,7 @@ def test_swarmrt_up_whose_ports_are_all_taken_fails_in_one_line(tmp_path, held,
     started = time.monotonic()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         code = main(["up", "--env", "cave:1", "--robots", "2", "--steps", "10", "--rerun",
-                     "off", "--quiet", "--out", str(tmp_path / "out")])
+                     "off", "--progress-every", "0.01", "--out", str(tmp_path / "out")])
     text = err.getvalue()
     assert code == 1, text
     assert time.monotonic() - started < QUICK * PORT_ATTEMPTS
