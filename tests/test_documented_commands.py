@@ -219,6 +219,8 @@ RUN_BY: dict[str, str] = {
     "swarmrt up --keys keys --method B --env B --out results/secure":
         f"{_HERE}::test_up_with_keys_issued_beforehand",
     "swarmrt router": "tests/test_security.py::test_the_router_prints_its_access_control_and_says_what_it_lacks",
+    "swarmrt router --listen":
+        "tests/test_router_ready.py::test_swarmrt_router_on_a_held_port_is_one_line_and_exit_1",
     "swarmrt router --listen tls/...":
         "tests/test_security.py::test_the_router_prints_its_access_control_and_says_what_it_lacks",
     "swarmrt router --print-acl":
