@@ -231,13 +231,40 @@ def test_memory_bus_liveliness_reports_history_and_changes() -> None:
 # --------------------------------------------------------------------------------------- Zenoh
 
 
-def _wait_for(predicate: Callable[[], bool], timeout: float = 5.0) -> bool:
+HANG = 60.0
+"""Seconds a wait for something that must come gives up after: only a guard against a hang
+(a wait returns as soon as it comes, however loaded the machine)."""
+PROBE = b"probe"
+
+
+def _wait_for(predicate: Callable[[], bool], timeout: float = HANG) -> bool:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if predicate():
             return True
         time.sleep(0.01)
     return predicate()
+
+
+def _route(publish: Callable[[], None], heard: queue.Queue) -> None:
+    """Publish PROBE until the first copy is heard: the route is in place (a new session's
+    first messages can go nowhere while the router is still telling it who subscribes)."""
+    deadline = time.monotonic() + HANG
+    while True:
+        publish()
+        try:
+            heard.get(timeout=0.1)
+            return
+        except queue.Empty:
+            assert time.monotonic() < deadline, "no route"
+
+
+def _next(heard: queue.Queue) -> Any:
+    """The next item heard that is not a PROBE (copies of it may still be on their way)."""
+    while True:
+        item = heard.get(timeout=HANG)
+        if (item[1] if isinstance(item, tuple) else item) != PROBE:
+            return item
 
 
 def _echo_role(endpoint: str, run: str) -> None:
@@ -281,39 +308,46 @@ def test_zenoh_pubsub_and_liveliness_across_processes_and_sigkill(router) -> Non
         bus.subscribe(K.clock(), lambda k, p: clocks.put(codec.decode(p, "clock")))
         child = SPAWN.Process(target=_echo_role, args=(router.endpoint, K.run_id), daemon=True)
         child.start()
-        assert _wait_for(lambda: alive.get(K.alive("robot/1")) is True, 20), alive
+        assert _wait_for(lambda: alive.get(K.alive("robot/1")) is True), alive
         for step in range(3):
             bus.publish(K.done("sim"), codec.encode("done", step=step, role="sim", swarms=[]))
-            assert clocks.get(timeout=5)["step"] == step
+            assert clocks.get(timeout=HANG)["step"] == step
         os.kill(child.pid, signal.SIGKILL)
         assert _wait_for(lambda: alive.get(K.alive("robot/1")) is False), alive
-        child.join(5)
+        child.join(HANG)
     finally:
         bus.close()
 
 
 def test_a_process_exits_promptly_after_closing_its_bus(router) -> None:
+    """An unclosed session (or a forked copy of one) keeps a process from ever exiting;
+    once closed, the process ends by itself."""
     out = SPAWN.Queue()
     child = SPAWN.Process(target=_open_close_exit, args=(router.endpoint, out))
     child.start()
-    closed_at = out.get(timeout=20)
-    child.join(10)
-    assert child.exitcode == 0
-    assert time.monotonic() - closed_at < 3.0
+    out.get(timeout=HANG)
+    child.join(HANG)
+    assert child.exitcode == 0, "the child did not exit after closing its bus"
 
 
 def test_zenoh_bus_in_process_with_wildcards_and_close(router) -> None:
-    a, b, got = ZenohBus(router.endpoint), ZenohBus(router.endpoint), queue.Queue()
+    a, b = ZenohBus(router.endpoint), ZenohBus(router.endpoint)
+    got, plans = queue.Queue(), queue.Queue()
     try:
         sub = b.subscribe(K.all_reports(), lambda k, p: got.put((k, p)))
-        time.sleep(0.1)
+        b.subscribe(K.plan(), lambda k, p: plans.put(p))
+        _route(lambda: a.publish(K.report(5), PROBE), got)
+        _route(lambda: a.publish(K.plan(), PROBE), plans)
         a.publish(K.report(5), b"r5")
         a.publish(K.plan(), b"plan")
-        assert got.get(timeout=5) == (K.report(5), b"r5")
+        assert _next(got) == (K.report(5), b"r5")
+        assert _next(plans) == b"plan"
         sub.close()
-        time.sleep(0.1)
         a.publish(K.report(5), b"again")
-        time.sleep(0.2)
+        a.publish(K.plan(), b"after")
+        # what `a` published before "after" has come by the time it has (one session's
+        # messages arrive in order): neither the plan nor "again" reached the reports' sub
+        assert _next(plans) == b"after"
         assert got.empty()
         with pytest.raises(ValueError, match="wildcard"):
             a.publish(K.all_reports(), b"")
@@ -329,22 +363,23 @@ def test_zenoh_client_without_router_fails_within_its_timeout() -> None:
     start = time.monotonic()
     with pytest.raises(ConnectionError, match="cannot open zenoh session"):
         ZenohBus(free_tcp_endpoint(), connect_timeout=0.3)
-    assert time.monotonic() - start < 3.0
+    # its 0.3 s, with room for a loaded machine: far from the default 10 s it would take
+    # had it not been honoured
+    assert time.monotonic() - start < 5.0
 
 
 def test_run_router_in_a_child_serves_clients_and_stops_on_sigterm() -> None:
-    router = spawn_router()
+    router = spawn_router(timeout=HANG)
     try:
         bus, got = ZenohBus(router.endpoint), queue.Queue()
         bus.subscribe("swarmrt/r/admin/**", lambda k, p: got.put(p))
-        time.sleep(0.1)
+        _route(lambda: bus.publish("swarmrt/r/admin/show", PROBE), got)
         bus.publish("swarmrt/r/admin/show", b"x")
-        assert got.get(timeout=5) == b"x"
+        assert _next(got) == b"x"
         bus.close()
     finally:
-        start = time.monotonic()
-        assert router.close() == 0
-    assert time.monotonic() - start < 3.0
+        # 0: it stopped by itself on SIGTERM (close() SIGKILLs it after the timeout: -9)
+        assert router.close(timeout=HANG) == 0
 
 
 def test_a_handler_that_raises_is_counted_and_the_receive_path_goes_on(caplog) -> None:

@@ -40,10 +40,11 @@ from typing import Any
 
 import pytest
 from conftest import log_tracebacks
-from test_distributed import RUN_TIMEOUT, Run, small_config
+from test_distributed import CALM, RUN_TIMEOUT, Run, small_config
 
 from swarmrt.runtime.bus import codec
 from swarmrt.runtime.bus.keys import Keys
+from swarmrt.runtime.bus.security import TlsFiles
 from swarmrt.runtime.bus.transport import ZenohBus, free_tcp_endpoint, start_router
 from swarmrt.runtime.cli import main
 from swarmrt.runtime.config import from_dict
@@ -55,6 +56,9 @@ from swarmrt.runtime.roles.status import LockstepBoard, progress_figures
 
 ROOT = Path(__file__).resolve().parents[1]
 SWARMRT = [sys.executable, "-m", "swarmrt.runtime.cli"]
+HANG = 60.0
+"""Seconds a wait for something that must come gives up after: only a guard against a hang
+(a wait returns as soon as it comes, however loaded the machine)."""
 
 
 class Sink(io.StringIO):
@@ -354,6 +358,41 @@ def console(*argv: str, timeout: float = 120) -> subprocess.CompletedProcess:
                           timeout=timeout, check=False)
 
 
+def heard_on(bus: ZenohBus, expr: str) -> list[tuple[str, bytes]]:
+    """A list that gets every (key, payload) ``bus`` hears on ``expr``, in order."""
+    heard: list[tuple[str, bytes]] = []
+    bus.subscribe(expr, lambda key, payload: heard.append((key, payload)))
+    return heard
+
+
+def wait_until(predicate, what: str) -> None:
+    deadline = time.monotonic() + HANG
+    while not predicate():
+        assert time.monotonic() < deadline, f"{what} never came"
+        time.sleep(0.01)
+
+
+def statuses_a_robot_hears(run: Run, robot: Path) -> list[tuple[str, bytes]]:
+    """The statuses a session with a robot's certificate hears on admin/status, while the
+    sim sends them: it subscribes there (refused by the router), then to its robot's obs
+    (allowed); once an obs comes, the router has both. A status the operator hears after
+    that, and then an obs the sim sent after that status, on the robot's session: had the
+    router let the status through, it would have come before that obs."""
+    bus = ZenohBus(run.info["endpoint"], tls=TlsFiles.from_dir(robot))
+    try:
+        statuses = heard_on(bus, run.keys.status())
+        obs = heard_on(bus, run.keys.obs(0))
+        wait_until(lambda: obs, "an obs of robot 0")
+        sent = heard_on(run.bus, run.keys.status())
+        wait_until(lambda: sent, "a status")
+        step = codec.decode(sent[0][1], "status")["step"]
+        wait_until(lambda: codec.decode(obs[-1][1], "obs")["step"] >= step + 2,
+                   f"an obs of step {step + 2}")
+        return list(statuses)
+    finally:
+        bus.close()
+
+
 @pytest.fixture(scope="module", params=["plain", "secure"])
 def live(request, tmp_path_factory):
     """One long ``swarmrt up`` with a terminal for stderr, driven through the console while it
@@ -362,8 +401,8 @@ def live(request, tmp_path_factory):
     run.json names, and with a robot's certificate gets nothing)."""
     secure = request.param == "secure"
     base = tmp_path_factory.mktemp(f"console-{request.param}")
-    run = Run(small_config(steps=50000), base / "run", *(["--secure"] if secure else []),
-              tty=True)
+    run = Run(small_config(steps=50000, runtime=CALM), base / "run",
+              *(["--secure"] if secure else []), tty=True)
     got: dict[str, Any] = {"faults": [], "secure": secure}
     try:
         run.connect()
@@ -386,10 +425,19 @@ def live(request, tmp_path_factory):
         if secure:
             robot = str(Path(run.info["tls"]).parent / "robot-0")
             got["no_certificate"] = cli("status", "--connect", run.info["endpoint"])
+            admin = heard_on(run.bus, run.keys.all_admin())  # the operator's session
+            wait_until(lambda: admin, "a status on admin/**")  # its subscription is in place
             got["robot_fault"] = cli("fault", "show", "--run", str(run.out), "--tls", robot,
                                      "--timeout", "1.5")
             got["robot_status"] = cli("status", "--run", str(run.out), "--tls", robot,
                                       "--timeout", "1.5")
+            # the operator's command, sent after the robot's: its answer, heard on admin/**
+            code, out, err = cli("fault", "show", "--run", str(run.out), "--json")
+            got["operator_after"] = json.loads(out)["id"] if code == 0 else err
+            wait_until(lambda: code != 0 or run.keys.fault_ack(got["operator_after"]) in
+                       {key for key, _ in admin}, "the operator's answer")
+            got["admin"] = list(admin)
+            got["robot_statuses"] = statuses_a_robot_hears(run, Path(robot))
         got["at_stop"] = run.step
         run.proc.send_signal(signal.SIGINT)
         got["code"] = run.wait(timeout=RUN_TIMEOUT)
@@ -486,7 +534,7 @@ def test_a_command_nobody_answers_fails_and_says_so(live):
 
 @pytest.mark.parametrize("live", ["secure"], indirect=True)  # a plain run takes any session
 def test_a_secure_run_answers_only_the_operators_certificate(live):
-    _, got = live
+    run, got = live
     code, out, err = got["no_certificate"]
     assert code == 2 and out == ""
     assert re.fullmatch(r"swarmrt status: error: tls/\S+: a TLS endpoint needs this process's "
@@ -496,6 +544,16 @@ def test_a_secure_run_answers_only_the_operators_certificate(live):
     assert code == 1 and "did not answer `show` within 2 s" in err, err
     code, _, err = got["robot_status"]
     assert code == 1 and "sent no status within 2 s" in err, err
+    # and that silence is the router's refusal, not a slow run: the operator's command, sent
+    # after the robot's, reached the sim and was answered; the robot's never reached it (the
+    # operator's session, on admin/**, hears every command let through and every answer)
+    keys, operator = Keys(run.info["run_id"]), got["operator_after"]
+    families = [(keys.parse(key), payload) for key, payload in got["admin"]]
+    commands = {codec.decode(payload, "fault")["id"] for (family, topic), payload in families
+                if family == "admin" and topic == "fault"}
+    answers = {request for (family, request), _ in families if family == "fault_ack"}
+    assert commands == answers == {operator}, (commands, answers)
+    assert got["robot_statuses"] == []  # while the sim sent them, and its obs came
 
 
 def test_once_the_run_is_over_status_and_faults_say_so(live):
@@ -748,7 +806,7 @@ def test_the_log_scan_finds_a_handler_that_raised_as_a_role_logs_it(tmp_path):
             bus = ZenohBus(router.endpoint)
             try:
                 bus.subscribe(Keys("t").admin("fault"), broken)
-                deadline = time.monotonic() + 10
+                deadline = time.monotonic() + HANG
                 while not failed.is_set() and time.monotonic() < deadline:
                     bus.publish(Keys("t").admin("fault"), b"boom")
                     failed.wait(0.1)

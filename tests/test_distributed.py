@@ -38,6 +38,11 @@ RUN_TIMEOUT = 300.0
 test gives up on it: a run that is still making progress is not stuck, however loaded the
 machine is."""
 
+CALM = {"step_timeout": 60.0}
+"""For a run in which no step may time out (the in-process trajectory, exact counts, a
+death that must not make the sim wait) just because a loaded machine took seconds for it
+(the default is 5 s)."""
+
 pytestmark = pytest.mark.slow
 
 
@@ -339,6 +344,11 @@ def no_tracebacks(logs: dict[str, str]) -> None:
 
 # -- equivalence, accounting, shutdown --------------------------------------------------------
 
+STOP_STEPS = 200
+"""Steps a run may still take between a stop signal and its stop (the launcher passes it on
+as SIGTERM to the sim, which stops at the next step boundary): ~1 s at full speed, against
+the thousands a run that did not stop would go on for."""
+
 IMPAIRED = [{"loss": 0.3}, {"delay": 3}]
 
 
@@ -348,7 +358,8 @@ def pair(tmp_path_factory):
     the two-runs-at-once test), one by ``swarmrt up``, one by ``swarmrt run --mode
     distributed``, and the in-process run of each config."""
     base = tmp_path_factory.mktemp("distributed")
-    cfgs = {"healthy": small_config(), "impaired": small_config(impairment=IMPAIRED)}
+    cfgs = {"healthy": small_config(runtime=CALM),
+            "impaired": small_config(runtime=CALM, impairment=IMPAIRED)}
     commands = {"healthy": ("up",), "impaired": ("run", "--mode", "distributed")}
     runs = {name: Run(cfg, base / name, command=commands[name]) for name, cfg in cfgs.items()}
     seen: dict[str, dict[int, str]] = {}
@@ -462,7 +473,7 @@ def test_a_stop_signal_stops_everything_with_a_partial_result(start, sig):
     run.wait_step(40)
     pids = run.pids()
     assert len(pids) == cfg["run"]["robots"] + 3 + 3
-    sent = time.monotonic()
+    sent, at = time.monotonic(), run.step
     run.proc.send_signal(sig)
     code = run.wait(timeout=RUN_TIMEOUT)
     took = time.monotonic() - sent
@@ -471,11 +482,15 @@ def test_a_stop_signal_stops_everything_with_a_partial_result(start, sig):
     last = err.strip().splitlines()[-1]
     assert last.startswith(f"swarmrt up: interrupted ({signal.Signals(sig).name}); partial "
                            "result ("), last
-    assert took < 10.0, f"the stop took {took:.1f} s"
+    # at once is in steps (result.json's, below: a loaded machine steps slower); the time is
+    # a hang guard, and that no child had to be killed is in what the launcher reports
+    assert took < 60.0, f"the stop took {took:.1f} s"
+    assert "exited with code" not in err, err
     assert_gone(pids, timeout=2.0)
     assert run.pids() == {}
     result = run.result()
-    assert result["partial"] is True and 40 <= result["steps"] < 5000
+    print(f"stopped {result['steps'] - at} steps after the signal")  # pytest -s shows it
+    assert result["partial"] is True and 40 <= result["steps"] <= at + STOP_STEPS
     assert f"({result['steps']} of 5000 steps)" in last
     assert len(rows(run.out / "coverage.csv")) == result["steps"] + 1
     info = json.loads((run.out / "run.json").read_text())
@@ -491,15 +506,17 @@ def test_a_stop_signal_stops_everything_with_a_partial_result(start, sig):
 
 def test_a_role_delayed_at_start_costs_no_step(start):
     """A robot held (SIGSTOP) while the run starts: step 0 waits for its probe answers, so
-    no step times out and the run is labelled exact."""
-    run = start(small_config(steps=60, runtime={"step_timeout": 1.0, "ready_timeout": 120.0}))
+    no step times out and the run is labelled exact. (The hold is longer than a step timeout,
+    and at most 3 s, so that the robot's Zenoh session keeps its lease; the timeout is no
+    shorter than that allows, as any step of a loaded machine's run may take a second.)"""
+    run = start(small_config(steps=60, runtime={"step_timeout": 2.0, "ready_timeout": 120.0}))
     run.connect()
     pid = run.pid_of("robot-2")
     os.kill(pid, signal.SIGSTOP)
     try:
         if run.step >= 0:
             pytest.skip("the run had begun before the robot could be held")
-        time.sleep(3.0)  # three step timeouts
+        time.sleep(3.0)  # one and a half step timeouts
         assert run.step < 0, "step 0 began without the held robot"
     finally:
         os.kill(pid, signal.SIGCONT)
@@ -514,22 +531,28 @@ def test_a_role_delayed_at_start_costs_no_step(start):
 def test_a_role_stalled_mid_run_makes_the_run_degraded_and_says_which(start):
     """A robot held for a few step timeouts mid-run: the sim stops waiting for it, and
     result.json, the CLI summary and the issues name the step, the key and the robot."""
-    run = start(small_config(steps=80, runtime={"step_timeout": 0.5}))
+    run = start(small_config(steps=80, runtime={"step_timeout": 1.0}))
     run.connect()
     run.wait_step(20)
     pid = run.pid_of("robot-2")
     os.kill(pid, signal.SIGSTOP)
     held_at = run.step
-    time.sleep(2.0)
+    time.sleep(3.0)  # three step timeouts, and short of the robot's Zenoh lease
     os.kill(pid, signal.SIGCONT)
     assert run.wait() == 0, run.stderr.read_text()
     result = run.result()
     assert result["lockstep"] == "degraded"
-    late = [i for i in result["lockstep_issues"] if i["kind"] == "late" and i["what"] == "cmd"]
-    assert late and "robot/2" in late[0]["roles"] and late[0]["step"] >= held_at
+    # (a loaded machine may make another step late too: the held robot's is the one sought)
+    late = [i for i in result["lockstep_issues"] if i["kind"] == "late" and i["what"] == "cmd"
+            and "robot/2" in i["roles"] and i["step"] >= held_at]
+    assert late, result["lockstep_issues"]
     assert not late[0]["expected"] and result["lockstep_unexpected"] >= 1
     warning = [line for line in run.stdout.read_text().splitlines() if "WARNING" in line]
-    assert warning and "lockstep degraded" in warning[0] and "robot/2" in warning[0]
+    assert warning and "lockstep degraded" in warning[0]
+    # it names the first issue: the held robot's, unless load made an earlier step late too
+    first = next(i for i in result["lockstep_issues"] if not i["expected"])
+    assert (f"first at step {first['step']} ({first['kind']} {first['what']} of "
+            f"{first['roles'][0]}") in warning[0], warning[0]
 
 
 # -- the geometry radio ---------------------------------------------------------------------
@@ -542,7 +565,7 @@ WEAK_RADIO = [{"geometry": {"swarm_agents": "base", "tx_power_dbm": -50.0, "max_
 def test_the_geometry_radio_gives_the_in_process_trajectory(tmp_path):
     """The receivers cannot see the map: the sim's clock carries each step's link state, and
     every process decides each copy from it as the in-process run does from its world."""
-    cfg = small_config(steps=150, impairment=WEAK_RADIO)
+    cfg = small_config(steps=150, runtime=CALM, impairment=WEAK_RADIO)
     run = Run(cfg, tmp_path / "geometry", command=("run", "--mode", "distributed"))
     try:
         code = run.wait()

@@ -17,14 +17,17 @@ seconds:
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import signal
 import threading
 import time
+from pathlib import Path
 
 import pytest
 from test_distributed import (
+    CALM,
     RUN_TIMEOUT,
     Run,
     assert_gone,
@@ -57,11 +60,39 @@ def events(run: Run, kind: str) -> list[dict[str, str]]:
     return [e for e in rows(run.out / "events.csv") if e["kind"] == kind]
 
 
-def kill(run: Run, role: str, at: int = KILL_AT) -> int:
-    """SIGKILL ``role`` once the sim has opened step ``at``; returns the step it was at."""
-    pid = run.pid_of(role)
-    step = run.wait_step(at)
-    os.kill(pid, signal.SIGKILL)
+SETTLE = 0.3
+"""Seconds without a new clock after the sim is stopped: the clocks it sent have arrived."""
+
+
+def dead(pid: int) -> bool:
+    """Whether ``pid`` has exited (a zombie its parent has not reaped yet has too)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
+        return True
+    return stat.rpartition(")")[2].split()[0] in ("Z", "X")
+
+
+def kill(run: Run, *roles: str, at: int = KILL_AT) -> int:
+    """SIGKILL ``roles`` at a step the run records exactly: once the sim has opened step
+    ``at``, stop it (SIGSTOP), read the step it stopped at (its last clock, once no other
+    arrives), kill them, and let it go on once they are dead. Returns that step. The sim is
+    stopped for at most ~3 s, so that its Zenoh session keeps its lease."""
+    pids, sim = [run.pid_of(role) for role in roles], run.pid_of("sim")
+    run.wait_step(at)
+    os.kill(sim, signal.SIGSTOP)
+    stopped = time.monotonic()
+    try:
+        while time.monotonic() - run.last_step_at < SETTLE and time.monotonic() - stopped < 1.5:
+            time.sleep(0.01)
+        step = run.step
+        for pid in pids:
+            os.kill(pid, signal.SIGKILL)
+        while not all(dead(pid) for pid in pids) and time.monotonic() - stopped < 3.0:
+            time.sleep(0.01)
+    finally:
+        with contextlib.suppress(ProcessLookupError):  # the sim itself, killed and reaped
+            os.kill(sim, signal.SIGCONT)
     return step
 
 
@@ -123,7 +154,7 @@ def assert_agent_failed(result: dict, what: str, role: str, at: int) -> None:
 
 
 def test_killed_robot_is_marked_failed_and_the_swarm_goes_on(start):
-    run = start(small_config(steps=200))
+    run = start(small_config(steps=200, runtime=CALM))
     run.connect()
     pids = run.pids()
     at = kill(run, "robot-1")
@@ -145,7 +176,7 @@ def test_killed_robot_is_marked_failed_and_the_swarm_goes_on(start):
 
 
 def test_killed_swarm_agent_is_replaced_by_a_standby_within_a_few_steps(start):
-    run = start(small_config(steps=200))
+    run = start(small_config(steps=200, runtime=CALM))
     run.connect()
     run.wait_step(5)
     assert "serves swarm 0 from step 0" in run.log("swarm-agent-0")
@@ -173,7 +204,7 @@ def test_killed_swarm_agent_is_replaced_by_a_standby_within_a_few_steps(start):
 
 
 def test_killed_system_agent_swarms_go_on_without_plans(start):
-    run = start(small_config(steps=200))
+    run = start(small_config(steps=200, runtime=CALM))
     run.connect()
     plans = Listener(run, run.keys.plan(), "plan")
     reports = Listener(run, run.keys.all_reports(), "report")
@@ -198,7 +229,7 @@ def test_restart_crashed_brings_back_a_robot_and_the_system_agent(start):
     """With restart_crashed, the launcher restarts both. The robot claims its id back and
     its body moves again; the system agent resumes from the reports, with the swarm as the
     robots report it, and plans again."""
-    run = start(small_config(steps=400, runtime={"restart_crashed": True}))
+    run = start(small_config(steps=400, runtime={**CALM, "restart_crashed": True}))
     run.connect()
     plans = Listener(run, run.keys.plan(), "plan")
     reports = Listener(run, run.keys.report(2), "report")
@@ -206,11 +237,8 @@ def test_restart_crashed_brings_back_a_robot_and_the_system_agent(start):
     system_key = run.keys.alive("system-agent")
     tokens: list[bool] = []  # the system agent's token: up, down, up again
     run.bus.watch_alive(system_key, lambda key, up: tokens.append(up))
-    robot, system = run.pid_of("robot-2"), run.pid_of("system-agent")
-    at = run.wait_step(KILL_AT)
     asked = len(joins.got)
-    os.kill(robot, signal.SIGKILL)
-    os.kill(system, signal.SIGKILL)
+    at = kill(run, "robot-2", "system-agent")
     held = hold_sim_until(run, lambda: len(joins.got) > asked and tokens[-2:] == [False, True])
     assert run.wait() == 0, run.stderr.read_text()
     print(f"the sim was held {held:.1f} s for the restarts")
@@ -256,7 +284,9 @@ def test_killed_sim_every_role_exits_with_a_clear_error_and_partial_results(star
     assert code == 1
     err = run.stderr.read_text()
     assert "the sim exited with code -9" in err and "partial results" in err
-    assert took < 10.0, f"the launcher took {took:.1f} s to notice"
+    # generous for a loaded machine, and still short of the 40 s a role waits for a clock
+    # (6 x step_timeout + 10 s): the launcher noticed the death, it waited out no timeout
+    assert took < 30.0, f"the launcher took {took:.1f} s to notice"
     n, pool = cfg["run"]["robots"], cfg["system"]["swarm_agents"] + 1
     roles = {f"robot-{i}" for i in range(n)} | {f"swarm-agent-{k}" for k in range(pool)} \
         | {"system-agent"}

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -31,7 +32,11 @@ RUN = "sec"
 K = Keys(RUN)
 ROBOTS, POOL = 2, 2
 SETTLE = 0.5
-"""Seconds for declarations to reach the router and for puts that would pass to arrive."""
+"""Seconds for tokens that would pass to show."""
+HANG = 60.0
+"""Seconds a wait for something that must come gives up after: only a guard against a hang
+(a wait returns as soon as it comes, however loaded the machine)."""
+PROBE = b"probe"
 
 
 def tls_endpoint() -> str:
@@ -76,14 +81,25 @@ class Heard:
             self.items.append((key, payload))
 
     def payloads(self) -> set[bytes]:
+        """What it heard, but the probes that found the route."""
         with self.lock:
-            return {p for _, p in self.items}
+            return {p for _, p in self.items if not p.startswith(PROBE)}
 
-    def wait_for(self, wanted: set[bytes], timeout: float = 10.0) -> None:
-        deadline = time.monotonic() + timeout
+    def wait_for(self, wanted: set[bytes]) -> None:
+        deadline = time.monotonic() + HANG
         while not wanted <= self.payloads() and time.monotonic() < deadline:
             time.sleep(0.02)
-        time.sleep(SETTLE)  # what should not come has had its chance too
+
+    def route(self, put: Callable[[bytes], None], probe: bytes = PROBE) -> None:
+        """``put(probe)`` until this subscription hears it: the router routes to it now."""
+        deadline = time.monotonic() + HANG
+        while True:
+            put(probe)
+            time.sleep(0.05)
+            with self.lock:
+                if any(p == probe for _, p in self.items):
+                    return
+            assert time.monotonic() < deadline, f"{probe!r} never came"
 
 
 # -- who may connect ------------------------------------------------------------------------
@@ -129,8 +145,11 @@ def test_each_role_puts_exactly_what_the_access_control_allows(router, keys):
     observer = bus(router, keys, "operator")
     heard = Heard(observer, K.everything())
     sessions = {m.name: raw(router.endpoint, pki.tls_of(keys, m)) for m in roster(ROBOTS, POOL)}
+    mine = {m.name: next(k for f in _families() for k in sample_keys(f)
+                         if may_publish(m, RUN, k)) for m in roster(ROBOTS, POOL)}
     try:
-        time.sleep(SETTLE)
+        for name, key in mine.items():
+            heard.route(lambda p, s=sessions[name], k=key: s.put(k, p), PROBE + name.encode())
         allowed, sent = set(), set()
         for member in roster(ROBOTS, POOL):
             for family in _families():
@@ -140,7 +159,11 @@ def test_each_role_puts_exactly_what_the_access_control_allows(router, keys):
                     sent.add(payload)
                     if may_publish(member, RUN, key):
                         allowed.add(payload)
-        heard.wait_for(allowed)
+        # one last allowed put from each: when they have come, so has every put before them
+        # (a session's puts arrive in order), the refused ones too had the router let them by
+        for name, key in mine.items():
+            sessions[name].put(key, f"{name} last".encode())
+        heard.wait_for(allowed | {f"{name} last".encode() for name in mine})
         got = heard.payloads() & sent
         assert got - allowed == set(), sorted(got - allowed)[:10]
         assert allowed - got == set(), sorted(allowed - got)[:10]
@@ -163,7 +186,7 @@ def test_the_same_rogue_puts_all_arrive_through_a_plain_router():
         heard = Heard(observer, K.everything())
         rogue = raw(plain.endpoint, None)
         try:
-            time.sleep(SETTLE)
+            heard.route(lambda p: rogue.put(K.clock(), p))
             for key in FORGED:
                 rogue.put(key, f"forged {key}".encode())
             wanted = {f"forged {key}".encode() for key in FORGED}
@@ -180,10 +203,12 @@ def test_the_same_rogue_puts_all_arrive_through_a_plain_router():
 def test_a_robot_hears_only_its_own_keys(router, keys):
     robot = bus(router, keys, "robot/0")
     own, other, everything = (Heard(robot, e) for e in (K.obs(0), K.obs(1), K.everything()))
+    last = Heard(robot, K.obs(0))  # declared last: once it hears, the router has the others
     sim = raw(router.endpoint, pki.tls_of(keys, identity("sim")))
     try:
-        time.sleep(SETTLE)
-        for key in (K.obs(0), K.obs(1), K.clock()):
+        last.route(lambda p: sim.put(K.obs(0), p))
+        # its own obs last: once it has come, the two before it would have, if let through
+        for key in (K.obs(1), K.clock(), K.obs(0)):
             sim.put(key, f"sim {key}".encode())
         own.wait_for({f"sim {K.obs(0)}".encode()})
         assert own.payloads() == {f"sim {K.obs(0)}".encode()}
@@ -204,7 +229,7 @@ def test_a_token_on_another_robots_name_never_shows(router, keys):
     try:
         tokens = [rogue.liveliness().declare_token(K.alive(n)) for n in
                   ("robot/1", "sim", "system-agent", "robot/0")]
-        deadline = time.monotonic() + 10
+        deadline = time.monotonic() + HANG
         while (K.alive("robot/0"), True) not in seen and time.monotonic() < deadline:
             time.sleep(0.02)
         time.sleep(SETTLE)
@@ -227,8 +252,7 @@ def test_the_roles_declared_publishers_reach_their_subscribers(router, keys):
         reports = Heard(system, K.all_reports())
         swarm_cmds = Heard(robot, K.all_swarm_cmds())
         clocks = Heard(robot, K.clock())
-        time.sleep(SETTLE)
-        deadline = time.monotonic() + 10
+        deadline = time.monotonic() + HANG
         while time.monotonic() < deadline and not all(
                 h.payloads() for h in (cmds, done, reports, swarm_cmds, clocks)):
             robot.publish(K.cmd(1), b"cmd")
@@ -250,7 +274,7 @@ def test_the_router_watches_tokens_from_its_own_session(router, keys):
     router.watch_alive(K.alive("sim"), lambda _key, up: seen.append(up))
     sim = bus(router, keys, "sim")
     token = sim.declare_alive(K.alive("sim"))
-    deadline = time.monotonic() + 10
+    deadline = time.monotonic() + HANG
     while not seen and time.monotonic() < deadline:
         time.sleep(0.02)
     token.close()

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import socket
+import statistics
 import subprocess
 import sys
 import threading
@@ -24,6 +25,7 @@ from conftest import require_vulkan
 from PIL import Image
 
 from swarmrt.runtime.telemetry import screenshot, viewer, writer
+from swarmrt.runtime.telemetry import sink as sink_module
 from swarmrt.runtime.telemetry.frame import StepFrame
 from swarmrt.runtime.telemetry.sink import TelemetrySink
 from swarmrt.runtime.telemetry.writer import read_rrd
@@ -32,6 +34,12 @@ RERUN_CLI = Path(sys.executable).with_name("rerun")
 STEPS = 50
 BRANCH_STEP = 20
 ROWS, COLS, RES = 40, 60, 0.05
+HANG = 60.0
+"""Seconds a wait for something that must happen gives up after: only a guard against a hang
+(a wait returns as soon as it happens, however loaded the machine)."""
+CALL_S = 0.01
+"""What a ``log_step`` call may take, in the median of a run's calls: a loaded machine
+preempts a few calls, and a call that waited for the writer or a viewer takes that wait."""
 
 DOCUMENTED_PATHS = {
     "/world/map",
@@ -298,24 +306,43 @@ def test_decimation_logs_every_kth_step(tmp_path: Path, k: int) -> None:
     assert stats["events_logged"] == 1  # events are never decimated
 
 
+def timed_calls(sink: TelemetrySink, frames: list[StepFrame],
+                pause: float = 0.0) -> list[tuple[bool, float]]:
+    """``sink.log_step`` of each frame (``pause`` s between them): what it returned, and the
+    seconds it took."""
+    calls = []
+    for frame in frames:
+        start = time.monotonic()
+        queued = sink.log_step(frame)
+        calls.append((queued, time.monotonic() - start))
+        time.sleep(pause)
+    return calls
+
+
 def test_full_queue_drops_instead_of_blocking(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     written: list[int] = []
+    release = threading.Event()  # the writer is held until the caller has logged everything
 
-    def slow_write(self: writer.RerunWriter, frames: list[StepFrame]) -> None:
-        time.sleep(0.05)
+    def held_write(self: writer.RerunWriter, frames: list[StepFrame]) -> None:
+        release.wait()
         written.extend(f.step for f in frames)
 
-    monkeypatch.setattr(writer.RerunWriter, "write_steps", slow_write)
-    sink = TelemetrySink("save", out_dir=tmp_path, queue_size=2)
+    monkeypatch.setattr(writer.RerunWriter, "write_steps", held_write)
+    sink = TelemetrySink("save", out_dir=tmp_path, queue_size=2, close_timeout=HANG)
     explorable = synthetic_map()[1]
     frames = [synthetic_frame(s, explorable) for s in range(100)]
-    start = time.monotonic()
-    queued = [sink.log_step(f) for f in frames]
-    elapsed = time.monotonic() - start
+    calls: list[tuple[bool, float]] = []
+    caller = threading.Thread(target=lambda: calls.extend(timed_calls(sink, frames)),
+                              daemon=True)
+    caller.start()
+    caller.join(HANG)  # a log_step that waited for room would wait for the held writer
+    release.set()
+    assert not caller.is_alive(), "log_step blocked on the full queue"
     stats = sink.close()
-    assert elapsed < 0.5, f"log_step blocked: 100 calls took {elapsed:.2f} s"
+    queued, took = zip(*calls, strict=True)
+    assert statistics.median(took) < CALL_S, f"log_step waited (up to {max(took):.3f} s)"
     assert not all(queued)
     assert stats["frames_dropped"] > 50
     assert stats["frames_logged"] + stats["frames_dropped"] == 100
@@ -324,16 +351,27 @@ def test_full_queue_drops_instead_of_blocking(
     assert written[-1] == 99, "the last frame of the run must be logged, even under overload"
 
 
-def test_a_fast_run_still_ends_on_its_last_step(tmp_path: Path) -> None:
-    sink = TelemetrySink("save", out_dir=tmp_path, queue_size=4)
+def test_a_fast_run_still_ends_on_its_last_step(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    done = threading.Event()  # the run is faster than its writer: held until the run ends
+    write = writer.RerunWriter.write_steps
+
+    def slower_write(self: writer.RerunWriter, frames: list[StepFrame]) -> None:
+        done.wait(HANG)
+        write(self, frames)
+
+    monkeypatch.setattr(writer.RerunWriter, "write_steps", slower_write)
+    sink = TelemetrySink("save", out_dir=tmp_path, queue_size=4, close_timeout=HANG)
     explorable = synthetic_map()[1]
     frames = [synthetic_frame(s, explorable) for s in range(STEPS)]
     for frame in frames:
         sink.log_step(frame)
+    done.set()
     stats = sink.close()
     robots = temporal(read_rrd(tmp_path / "run.rrd")["/world/robots"], "Points2D:positions")
     steps = robots["step"].to_pylist()
-    assert stats["frames_dropped"] > 0  # the worker's 50 ms batch nap overflows 4 slots
+    assert stats["frames_dropped"] > 0  # 50 frames overflow 4 slots
     assert len(steps) == stats["frames_logged"] == STEPS - stats["frames_dropped"]
     assert steps[-1] == STEPS - 1
     assert np.allclose(robots.slice(len(steps) - 1).to_pylist()[0]["Points2D:positions"],
@@ -351,7 +389,8 @@ def test_connect_to_dead_viewer_does_not_hang() -> None:
     start = time.monotonic()
     sink = TelemetrySink("connect", url=url)
     stats = run_synthetic(sink)
-    assert time.monotonic() - start < 4.0
+    # close() gives up on a worker after close_timeout: this one ended by itself, before
+    assert time.monotonic() - start < sink.close_timeout
     assert stats["errors"] >= 1
     assert stats["frames_logged"] == 0
 
@@ -368,7 +407,7 @@ def listening(port: int) -> list[str]:
     return found
 
 
-def wait_listening(port: int, timeout: float = 10.0) -> list[str]:
+def wait_listening(port: int, timeout: float = HANG) -> list[str]:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if addresses := listening(port):
@@ -401,17 +440,18 @@ def test_connect_survives_viewer_exit() -> None:
     explorable = synthetic_map()[1]
     for step in range(10):
         sink.log_step(synthetic_frame(step, explorable))
-    deadline = time.monotonic() + 10.0
+    deadline = time.monotonic() + HANG
     while sink.stats["frames_logged"] < 10 and time.monotonic() < deadline:
         time.sleep(0.02)
     assert sink.stats == {**sink.stats, "frames_logged": 10, "errors": 0}
     server.close()  # the viewer goes away mid-run
+    frames = [synthetic_frame(step, explorable) for step in range(10, 400)]
+    took = [seconds for _, seconds in timed_calls(sink, frames, pause=0.005)]
     start = time.monotonic()
-    for step in range(10, 400):
-        sink.log_step(synthetic_frame(step, explorable))
-        time.sleep(0.005)
     stats = sink.close()
-    assert time.monotonic() - start < 6.0
+    assert statistics.median(took) < CALL_S, f"log_step waited (up to {max(took):.3f} s)"
+    # close() gives up on a worker after close_timeout: this one ended by itself, before
+    assert time.monotonic() - start < sink.close_timeout
     assert stats["frames_logged"] >= 10
     assert stats["errors"] >= 1
     # close() left rerun's disconnect, which waits for the gone viewer, to a daemon thread;
@@ -423,11 +463,24 @@ def test_connect_survives_viewer_exit() -> None:
             assert not thread.is_alive()
 
 
-def test_off_mode_counts_without_rerun(tmp_path: Path) -> None:
+class Tripwire:
+    """Stands in for the ``rerun`` module: records every use."""
+
+    def __init__(self) -> None:
+        self.used: list[str] = []
+
+    def __getattr__(self, name: str) -> None:
+        self.used.append(name)
+        raise AssertionError(f"rerun.{name} used")
+
+
+def test_off_mode_counts_without_rerun(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    rerun = Tripwire()
+    monkeypatch.setattr(sink_module, "rr", rerun)
+    monkeypatch.setattr(writer, "rr", rerun)
     sink = TelemetrySink("off", out_dir=tmp_path, decimation=5)
-    start = time.monotonic()
     stats = run_synthetic(sink)
-    assert time.monotonic() - start < 0.5
+    assert rerun.used == []
     assert stats == {
         "frames_logged": STEPS // 5,
         "frames_dropped": 0,
