@@ -372,8 +372,8 @@ def resolve_policy_file(data: dict[str, Any], source: str | Path, needed: bool,
     written: configs written before this rule named paths relative to the current directory
     (the repository's root). When it is in neither place and ``needed`` (the run is Method
     C), ``error`` names both places; otherwise it stays as written (nothing reads it).
-    The path is kept relative (``source``'s directory joined with it), so the config's hash
-    does not depend on where the checkout is."""
+    The path becomes ``source``'s directory joined with it (absolute when ``source`` is);
+    an experiment's or a study's config hash leaves it out and takes the policy's content."""
     policy = data.get("policy")
     if not isinstance(policy, dict) or not isinstance(policy.get("file"), str):
         return data

@@ -119,6 +119,29 @@ def test_an_experiment_resolves_its_policy_beside_its_config(here: Path) -> None
     assert load_experiment(config).methods == ("A", "B")
 
 
+def test_an_experiments_config_hash_does_not_depend_on_how_its_path_is_typed(
+        here: Path, monkeypatch) -> None:
+    """The same config on the same files, named by an absolute path, a relative one, or from
+    its own directory: the same runs (a resumed experiment would refuse them otherwise)."""
+    from swarmrt.runtime.lab.experiment import config_hash
+
+    _policy(here / "cfg" / "p.npz")
+    config = here / "cfg" / "e.toml"
+    config.write_text('[experiment]\nmethods = ["A", "C"]\nenvs = ["A"]\nepisodes = 1\n'
+                      'steps = 5\n[policy]\nfile = "p.npz"\n')
+
+    def hashes(path: Path) -> list[str]:
+        exp = load_experiment(path)
+        return [config_hash(exp.run_config("A", m)) for m in ("A", "C")]
+
+    typed = [hashes(config), hashes(Path("cfg/e.toml"))]
+    monkeypatch.chdir(here / "cfg")
+    typed.append(hashes(Path("e.toml")))
+    assert typed[0] == typed[1] == typed[2]
+    (here / "cfg" / "p.npz").write_bytes(b"another policy")  # Method C's runs know it
+    assert hashes(Path("e.toml"))[0] == typed[0][0] and hashes(Path("e.toml"))[1] != typed[0][1]
+
+
 def test_a_study_scenario_policy_is_relative_to_the_scenario_config(here: Path) -> None:
     _policy(here / "cfg" / "scenarios" / "p.npz")
     (here / "cfg" / "scenarios" / "s.toml").write_text('[policy]\nfile = "p.npz"\n')

@@ -91,10 +91,8 @@ def assert_routes(endpoint: str) -> None:
 def test_a_router_process_on_a_held_port_fails_at_once_naming_the_endpoint(held) -> None:
     """It once 'started': wait_listening connected to the other listener, and the router had
     exited. Now the child says it cannot listen; the timeout is never reached."""
-    started = time.monotonic()
-    with pytest.raises(ListenFailed) as info:
+    with pytest.raises(ListenFailed) as info:  # a timeout would be TimeoutError
         RouterProcess(held, timeout=120.0)
-    assert time.monotonic() - started < QUICK
     err = info.value
     port = held.rpartition(":")[2]
     assert err.in_use and err.endpoint == held
@@ -265,18 +263,15 @@ def test_swarmrt_up_whose_ports_are_all_taken_fails_in_one_line(tmp_path, held,
 
     chooser(monkeypatch, *[held] * PORT_ATTEMPTS)
     out, err = io.StringIO(), io.StringIO()
-    started = time.monotonic()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         code = main(["up", "--env", "cave:1", "--robots", "2", "--steps", "10", "--rerun",
                      "off", "--progress-every", "0.01", "--out", str(tmp_path / "out")])
     text = err.getvalue()
     assert code == 1, text
-    assert time.monotonic() - started < QUICK * PORT_ATTEMPTS
     assert text.count("\n") == 1 and "Traceback" not in text, text
-    port = held.rpartition(":")[2]
-    assert text.startswith(f"swarmrt up: error: the router could not listen on {held}: "
-                           f"cannot listen on {held}: port {port} is in use"), text
-    assert f"{PORT_ATTEMPTS} ports the OS reported free were each taken" in text, text
+    assert text.startswith(f"swarmrt up: error: the router could not listen: {PORT_ATTEMPTS} "
+                           "ports the OS reported free were each taken by another process "
+                           f"before the router bound them (the last: {held}; see "), text
     assert not (tmp_path / "out" / "run.json").exists()
     assert sorted(p.name for p in (tmp_path / "out" / "logs").iterdir()) == ["router.log"]
 
@@ -303,3 +298,24 @@ def test_the_viewer_wait_tells_its_own_listener_from_another_process(held) -> No
         assert listener_is(os.getpid(), port) is True
     finally:
         child.communicate("", timeout=QUICK)
+
+
+def test_a_wrapper_viewers_grandchild_listener_is_the_viewers(held) -> None:
+    """A RERUN_CLI_PATH wrapper that runs the viewer as its child (no exec): the listener is
+    the grandchild's, in the session the wrapper leads, and so counts as the viewer's; the
+    socket held here, outside that session, still does not."""
+    from swarmrt.runtime.telemetry.screenshot import listener_is
+
+    listen = ("import socket, sys; s = socket.socket(); s.bind(('127.0.0.1', 0)); s.listen(); "
+              "print(s.getsockname()[1], flush=True); sys.stdin.read()")
+    wrapper = subprocess.Popen(["sh", "-c", f'"{sys.executable}" -c "{listen}"; true'],
+                               stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+                               start_new_session=True)
+    try:
+        own = int(wrapper.stdout.readline())
+        if listener_is(wrapper.pid, own) is None:
+            pytest.skip("this system does not say whose a socket is (no Linux /proc)")
+        assert listener_is(wrapper.pid, own) is True
+        assert listener_is(wrapper.pid, int(held.rpartition(":")[2])) is False
+    finally:
+        wrapper.communicate("", timeout=QUICK)

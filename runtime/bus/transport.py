@@ -332,9 +332,9 @@ def on_free_port(start: Callable[[str], _T], host: str = "127.0.0.1",
             if not err.in_use:
                 raise
             if attempt == attempts:
-                raise ListenFailed(err.endpoint, f"{err}; {attempts} ports the OS reported "
-                                   "free were each taken before the router bound them",
-                                   in_use=True) from None
+                raise ListenFailed(err.endpoint, f"{attempts} ports the OS reported free were "
+                                   "each taken by another process before the router bound "
+                                   f"them (the last: {err.endpoint})", in_use=True) from None
             log.info("%s was taken before the router bound it; trying another port", endpoint)
     raise AssertionError("unreachable")
 

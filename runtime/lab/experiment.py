@@ -261,9 +261,11 @@ def hashed_config(cfg: RunConfig) -> dict[str, Any]:
 
     For Method C that includes the policy file's content (``policy_sha256``): a retrained
     policy in the same file changes every trajectory while the config stays the same; for an
-    environment read from a map file, the map's content (``map_sha256``, :func:`map_digest`)."""
+    environment read from a map file, the map's content (``map_sha256``, :func:`map_digest`).
+    The policy's path is left out: Method C's runs are known by the content, the others never
+    read it, and the path as resolved depends on how the config's own path was typed."""
     data = cfg.to_dict()
-    for name in _UNHASHED:
+    for name in (*_UNHASHED, "policy"):
         data.pop(name, None)
     data["run"] = {k: v for k, v in data["run"].items() if k != "seed"}
     if cfg.run.method == "C":

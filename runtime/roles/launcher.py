@@ -265,10 +265,9 @@ class Launcher:
                 return
             if attempt == PORT_ATTEMPTS:
                 raise RunFailed(
-                    f"the router could not listen on {self.endpoint}: {taken}; "
-                    f"{PORT_ATTEMPTS} ports the OS reported free were each taken by another "
-                    f"process before the router bound them (see "
-                    f"{self.children['router'].log_path})")
+                    f"the router could not listen: {PORT_ATTEMPTS} ports the OS reported free "
+                    f"were each taken by another process before the router bound them (the "
+                    f"last: {self.endpoint}; see {self.children['router'].log_path})")
             self.endpoint = self._free_endpoint()
             self.children.clear()  # every role's --connect names the endpoint
             self._plan_children()

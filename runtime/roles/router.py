@@ -92,7 +92,6 @@ def run_router_command(listen: str, exit_with_sim: str | None = None,
         report_ready({"error": str(err), "in_use": isinstance(err, ListenFailed)
                       and err.in_use})
         raise
-    report_ready({"listening": listen})
     with opened as router:
         if tls is None:
             log.warning(PLAIN_WARNING.format(listen=listen))
@@ -102,6 +101,7 @@ def run_router_command(listen: str, exit_with_sim: str | None = None,
             log.info("zenoh router listening on %s until the sim of run %s ends", listen,
                      exit_with_sim)
             router.watch_alive(Keys(exit_with_sim).alive("sim"), on_sim)
+        report_ready({"listening": listen})  # after its log says so: the launcher reads it
         while not stop.wait(0.2):
             pass
     return 0

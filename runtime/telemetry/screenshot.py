@@ -247,9 +247,11 @@ def _wait_listening(viewer: subprocess.Popen[bytes], port: int, stderr: Path) ->
 
 
 def listener_is(pid: int, port: int) -> bool | None:
-    """Whether the TCP socket listening on ``port`` (any address) belongs to process ``pid``:
+    """Whether the TCP socket listening on ``port`` (any address) belongs to process ``pid``
+    or to a process of the session it leads (the viewer is started in a session of its own,
+    so a ``RERUN_CLI_PATH`` wrapper that runs the binary as its child counts as the viewer):
     True, False (another process's), or None when this system cannot tell (no Linux
-    ``/proc``, the process's descriptors cannot be read, or nothing listens there now)."""
+    ``/proc``, the processes' descriptors cannot be read, or nothing listens there now)."""
     inodes: set[str] = set()
     tables = 0
     for table in ("/proc/net/tcp", "/proc/net/tcp6"):
@@ -269,12 +271,38 @@ def listener_is(pid: int, port: int) -> bool | None:
         fds = os.listdir(f"/proc/{pid}/fd")
     except OSError:
         return None
+    if _holds(pid, fds, inodes):
+        return True
+    return any(_holds(member, None, inodes) for member in _session_members(pid))
+
+
+def _holds(pid: int, fds: list[str] | None, inodes: set[str]) -> bool:
+    """Whether process ``pid`` has one of the sockets ``inodes`` open."""
+    if fds is None:
+        try:
+            fds = os.listdir(f"/proc/{pid}/fd")
+        except OSError:
+            return False
     for fd in fds:
         with contextlib.suppress(OSError):
             if os.readlink(f"/proc/{pid}/fd/{fd}").removeprefix("socket:[").rstrip("]") \
                     in inodes:
                 return True
     return False
+
+
+def _session_members(leader: int) -> list[int]:
+    """The other processes of the session ``leader`` leads (``/proc/<pid>/stat``'s 6th
+    field, counted after the command name, which may hold spaces and parentheses)."""
+    members = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit() or int(entry) == leader:
+            continue
+        with contextlib.suppress(OSError, IndexError, ValueError):
+            fields = Path(f"/proc/{entry}/stat").read_text().rpartition(")")[2].split()
+            if int(fields[3]) == leader:
+                members.append(int(entry))
+    return members
 
 
 def _render(client: ViewerClient, rrd: Path, step: int, png: Path) -> Rendered:
