@@ -410,6 +410,64 @@ def _cycle(ptr, ids, i, t, exclude):
     return NO_TARGET
 
 
+# robot_step's helpers are inlined and take scalars and plain arrays: as calls they made it
+# about 15% slower, and taking the RobotHeard / RobotDecision tuples, even inlined, 2.5x.
+
+
+@njit(inline="always", cache=True)
+def _waits_for_member(ir, collided, plan_turn, plan_drive, waited, nbr_xy, lo, hi, lim):
+    """Whether a leader's drive, stopped by an IR reading or a collision, waits this step
+    for one of its members (:func:`member_ahead`) to step aside: only once the turn is done,
+    and for at most ``yield_wait`` steps in a row (``waited`` so far)."""
+    stopped = collided or (not np.isnan(ir) and ir < lim.stop_distance)
+    driving_next = plan_drive > 0.0 and plan_turn == 0.0
+    return (driving_next and stopped and waited < lim.yield_wait
+            and member_ahead(nbr_xy, lo, hi, lim))
+
+
+@njit(inline="always", cache=True)
+def _leader_plan(t, seed, rid, i, heading, leg, answers, cmd_age, state, lim):
+    """An idle leader's next leg. It is ready from this step on; its agent's answer to a ready
+    report of this wait (``answers`` >= ``ready_since``) with a leg is the leg, one with a leg
+    of 0 means hold; an older answer, the leg already driven, is not taken again. With no
+    command heard for ``leader_patience`` steps and a wait that long, a random leg."""
+    if state.ready_since[i] < 0:
+        state.ready_since[i] = t
+        return
+    agent_heard = 0 <= cmd_age <= lim.leader_patience
+    if agent_heard and answers >= state.ready_since[i]:
+        if leg > 0.0:
+            state.plan_turn[i] = wrap(heading)
+            state.plan_drive[i] = leg
+            state.ready_since[i] = -1
+    elif not agent_heard and t - state.ready_since[i] > lim.leader_patience:
+        _random_leg(seed, rid, t, state, i, lim)
+        state.ready_since[i] = -1
+
+
+@njit(inline="always", cache=True)
+def _follower_plan(t, seed, rid, i, idle, qx, qy, phi, nbr_xy, lo, hi, n_swarm, leader,
+                   heading, cmd_leg, answers, state, lim):
+    """A follower's plan: with a fix, a leg of its leader's it has not followed yet (its
+    ``answers`` or ``leader`` is not that of the last leg it took) is its next move; else,
+    when idle, a move of its own (both: :func:`_follower_move`)."""
+    has_fix = not np.isnan(qx)
+    fresh = answers != state.followed[i] or leader != state.followed_leader[i]
+    leg = cmd_leg if fresh and has_fix else 0.0
+    if leg > 0.0:
+        state.followed[i], state.followed_leader[i] = answers, leader
+    if (idle or leg > 0.0) and has_fix:
+        _follower_move(seed, rid, t, i, qx, qy, phi, nbr_xy, lo, hi, n_swarm, heading, leg,
+                       state, lim)
+
+
+@njit(inline="always", cache=True)
+def _random_walk(t, seed, rid, i, idle, ir, state, lim):
+    """A lone robot's plan: a new random leg when the last is done or an obstacle stops it."""
+    if idle or (state.plan_drive[i] > 0.0 and not np.isnan(ir) and ir < lim.stop_distance):
+        _random_leg(seed, rid, t, state, i, lim)
+
+
 @njit(cache=True)
 def robot_step(t, seeds, rids, senses, heard, state, lim, out):
     """Decide every robot's command of step t and fill its report (see module docstring).
@@ -419,29 +477,26 @@ def robot_step(t, seeds, rids, senses, heard, state, lim, out):
     ``out`` receives its command and report (:class:`RobotDecision`); ``state`` carries over.
     """
     ir, collided, uwb_target, uwb_range, uwb_bearing, uwb_rel_heading, alive = senses
-    (_, role, leader, swarm_size, radio_age, decision_heading, decision_leg, decision_answers,
-     cmd_age, nbr_ptr, nbr_xy, contact_ptr, contact_ids) = heard
+    (_, role, leader, swarm_size, radio_age, cmd_heading, cmd_leg, cmd_answers, cmd_age,
+     nbr_ptr, nbr_xy, contact_ptr, contact_ids) = heard
     out_kind, out_value, out_target, rep_mode, rep_ready, rep_q, rep_phi, rep_contact = out
     for i in range(rids.shape[0]):
         seed, rid = np.uint64(seeds[i]), np.uint64(rids[i])
         out_kind[i], out_value[i], out_target[i] = IDLE, 0.0, NO_TARGET
-        rep_ready[i] = False
+        rep_mode[i], rep_ready[i] = ALONE, False
         rep_q[i, 0], rep_q[i, 1], rep_phi[i] = np.nan, np.nan, np.nan
         rep_contact[i, 0], rep_contact[i, 1] = NO_TARGET, np.nan
-        rep_mode[i] = ALONE
         if not alive[i]:
             continue
         mode = role[i] if radio_age[i] <= lim.radio_patience else ALONE
         lo, hi = nbr_ptr[i], nbr_ptr[i + 1]
-        stopped = collided[i] or (not np.isnan(ir[i]) and ir[i] < lim.stop_distance)
-        driving_next = state.plan_drive[i] > 0.0 and state.plan_turn[i] == 0.0
-        wait = (mode == LEADER and driving_next and stopped
-                and state.waited[i] < lim.yield_wait and member_ahead(nbr_xy, lo, hi, lim))
+        wait = mode == LEADER and _waits_for_member(ir[i], collided[i], state.plan_turn[i],
+                                                    state.plan_drive[i], state.waited[i],
+                                                    nbr_xy, lo, hi, lim)
         state.waited[i] = state.waited[i] + 1 if wait else 0
         if collided[i] and not wait:
             state.plan_drive[i] = 0.0
-        qx, qy, phi = _uwb_fix(i, leader[i], uwb_target, uwb_range, uwb_bearing,
-                               uwb_rel_heading)
+        qx, qy, phi = _uwb_fix(i, leader[i], uwb_target, uwb_range, uwb_bearing, uwb_rel_heading)
         if mode == FOLLOWER:
             if not np.isnan(qx):
                 state.last_fix[i] = t
@@ -453,38 +508,23 @@ def robot_step(t, seeds, rids, senses, heard, state, lim, out):
         rep_mode[i] = mode
         idle = state.plan_turn[i] == 0.0 and state.plan_drive[i] == 0.0
         if mode == LEADER:
+            if idle:
+                _leader_plan(t, seed, rid, i, cmd_heading[i], cmd_leg[i], cmd_answers[i],
+                             cmd_age[i], state, lim)
             rep_q[i, 0], rep_q[i, 1], rep_phi[i] = 0.0, 0.0, 0.0
-            if idle and state.ready_since[i] < 0:
-                state.ready_since[i] = t
-            elif idle:
-                agent_heard = 0 <= cmd_age[i] <= lim.leader_patience
-                if agent_heard and decision_answers[i] >= state.ready_since[i]:
-                    if decision_leg[i] > 0.0:
-                        state.plan_turn[i] = wrap(decision_heading[i])
-                        state.plan_drive[i] = decision_leg[i]
-                        state.ready_since[i] = -1
-                elif not agent_heard and t - state.ready_since[i] > lim.leader_patience:
-                    _random_leg(seed, rid, t, state, i, lim)
-                    state.ready_since[i] = -1
             rep_ready[i] = state.ready_since[i] >= 0
             out_target[i] = _cycle(contact_ptr, contact_ids, i, t, rid)
         elif mode == FOLLOWER:
             state.ready_since[i] = -1
-            fresh = (decision_answers[i] != state.followed[i]
-                     or leader[i] != state.followed_leader[i])
-            leg = decision_leg[i] if fresh and not np.isnan(qx) else 0.0
-            if leg > 0.0:
-                state.followed[i], state.followed_leader[i] = decision_answers[i], leader[i]
-            if (idle or leg > 0.0) and not np.isnan(qx):
-                _follower_move(seed, rid, t, i, qx, qy, phi, nbr_xy, lo, hi, swarm_size[i],
-                               decision_heading[i], leg, state, lim)
+            _follower_plan(t, seed, rid, i, idle, qx, qy, phi, nbr_xy, lo, hi, swarm_size[i],
+                           leader[i], cmd_heading[i], cmd_leg[i], cmd_answers[i], state, lim)
             out_target[i] = leader[i]
         else:
             state.ready_since[i] = -1
-            if idle or (state.plan_drive[i] > 0.0 and not np.isnan(ir[i])
-                        and ir[i] < lim.stop_distance):
-                _random_leg(seed, rid, t, state, i, lim)
-            target = _cycle(contact_ptr, contact_ids, i, t, rid)
-            out_target[i] = leader[i] if role[i] == FOLLOWER and t % 2 == 0 else target
+            _random_walk(t, seed, rid, i, idle, ir[i], state, lim)
+            # a follower acting alone (no radio, or no fix, for too long) still ranges to its
+            # leader every other step
+            out_target[i] = (leader[i] if role[i] == FOLLOWER and t % 2 == 0
+                             else _cycle(contact_ptr, contact_ids, i, t, rid))
         if not wait:
             _execute(state, i, ir[i], lim, out_kind, out_value)
