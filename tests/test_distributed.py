@@ -493,6 +493,7 @@ def test_a_stop_signal_stops_everything_with_a_partial_result(start, sig):
     assert result["partial"] is True and 40 <= result["steps"] <= at + STOP_STEPS
     assert f"({result['steps']} of 5000 steps)" in last
     assert len(rows(run.out / "coverage.csv")) == result["steps"] + 1
+    assert (run.out / "final_map.png").stat().st_size > 0  # of the steps done
     info = json.loads((run.out / "run.json").read_text())
     assert info["exit"] == 128 + sig and info["ended_at"] > 0
     assert "stopped (SIGTERM)" in run.log("sim")

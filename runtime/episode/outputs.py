@@ -71,7 +71,13 @@ def write_run(out_dir: Path, grid: GridMap, explored: np.ndarray, rec: EpisodeRe
     write_atomic(out_dir / "events.csv", events_csv(rec.events))
     write_atomic(out_dir / "config.json", json.dumps(config, indent=2) + "\n")
     if figure:
-        with atomic_path(out_dir / "final_map.png") as tmp:
-            final_map(grid, explored, rec, tmp)
+        write_final_map(out_dir, grid, explored, rec)
     write_atomic(out_dir / "result.json", json.dumps(result, indent=2) + "\n")
     return result
+
+
+def write_final_map(out_dir: Path, grid: GridMap, explored: np.ndarray,
+                    rec: EpisodeRecord) -> None:
+    """final_map.png of the steps in ``rec`` (written whole or not at all)."""
+    with atomic_path(out_dir / "final_map.png") as tmp:
+        final_map(grid, explored, rec, tmp)

@@ -442,7 +442,13 @@ class Simulator:
             if (t + 1) % every == 0:
                 self._write(partial=True)
         self._finish(self.clock_step + 1, reported, swarms, planned)
-        return self._write(partial=self.stopping)
+        if not self.stopping:
+            return self._write(partial=False)
+        result = self._write(partial=True)  # the result first: the figure takes a second
+        from swarmrt.runtime.episode.outputs import write_final_map
+
+        write_final_map(self.out_dir, self.grid, self.world.explored_mask(0), self.record)
+        return result
 
     def stop(self) -> None:
         """End the episode at the next step boundary (SIGTERM: the launcher's Ctrl-C, docker
