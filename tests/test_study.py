@@ -239,6 +239,19 @@ def test_a_config_without_impairment_is_unchanged_by_the_study():
     assert cfg == from_dict({"run": {"method": "A", "env": "A", "seed": 1000, "steps": 80}})
 
 
+def test_a_base_impairment_applies_to_the_methods_and_not_to_the_references(tmp_path):
+    """A study's own [[impairment]] applies to every method's run; the references send no
+    radio messages and run without it (a reference refuses impairment rules)."""
+    study_file = tmp_path / "s.toml"
+    shutil.copytree(ROOT / "experiments" / "scenarios", tmp_path / "scenarios")
+    study_file.write_text(TINY.read_text() + '\n[[impairment]]\nkeys = ["radio/**"]\n'
+                          'loss = 0.1\n')
+    study = load_study(study_file)
+    configs = {(c.condition.kind, c.method): study.run_config(c, 1000) for c in study.cells()}
+    assert configs[("reference", "levy")].impairment == ()
+    assert configs[("grid", "B")].impairment[0]["loss"] == 0.1
+
+
 def test_a_terminated_study_leaves_no_worker_behind(tmp_path):
     """SIGTERM to `swarmrt study` ends its pool's workers too (what finished stays on disk
     for the next call to resume)."""

@@ -7,7 +7,8 @@ study config (``experiments/comm.toml``) says which conditions to run:
   per cell, ``seed`` (episode k uses seed + k, the same for every cell: a paired design),
   ``steps``, ``out`` (default ``results/<stem>``), ``batch`` (most episodes one task steps
   together), ``references`` (methods run once per environment without impairment, as
-  reference lines: ``random``, ``levy``, ``frontier``; default none);
+  reference lines: ``random``, ``levy``, ``frontier``; default none; a base
+  ``[[impairment]]`` applies to the methods' runs only);
 - ``[study.grid]``: ``loss`` (rates), ``delay`` (steps), ``bursty`` (false: i.i.d. loss;
   true: Gilbert-Elliott bursts with the same long-run rate) and ``burst_length`` (mean steps
   of a bad burst, default 10): every combination is a *grid* condition on every radio link
@@ -224,9 +225,11 @@ class Study:
                 c.method in chosen]
 
     def run_config(self, cell: Cell, seed: int = 0) -> RunConfig:
-        """The effective config of one run of a cell."""
+        """The effective config of one run of a cell. A reference runs without the base
+        ``[[impairment]]`` too: it sends no radio messages for the rules to impair."""
         data = {name: dict(v) if isinstance(v, dict) else list(v)
-                for name, v in self.sections.items()}
+                for name, v in self.sections.items()
+                if not (name == "impairment" and cell.condition.kind == "reference")}
         for name, values in cell.condition.sections.items():
             if name == "impairment":
                 data["impairment"] = [*data.get("impairment", []), *values]
