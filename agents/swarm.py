@@ -379,7 +379,7 @@ def sector_openness(hx, hy, hw, lim, th, k_c, out):
 
 
 @njit(cache=True)
-def _move_memory(mem, s, odom_kind, odom_value, lim):
+def _move_memory(mem, slot, odom_kind, odom_value, lim):
     """Carry the memory into the leader's new frame after its last motion, and fade the hits.
 
     The trail is a point of the leader's path: where it was when it first drove, then pulled
@@ -390,38 +390,38 @@ def _move_memory(mem, s, odom_kind, odom_value, lim):
     dx = 0.0
     if odom_kind == ROTATE:
         c, sn = np.cos(-odom_value), np.sin(-odom_value)
-        mem.course[s] = wrap(mem.course[s] - odom_value)
-        mem.yaw[s] += odom_value
+        mem.course[slot] = wrap(mem.course[slot] - odom_value)
+        mem.yaw[slot] += odom_value
     elif odom_kind == DRIVE:
         dx = odom_value
     for k in range(mem.hx.shape[1]):
-        if mem.hw[s, k] <= 0.0:
+        if mem.hw[slot, k] <= 0.0:
             continue
-        x = mem.hx[s, k] - dx
-        y = mem.hy[s, k]
-        mem.hx[s, k] = c * x - sn * y
-        mem.hy[s, k] = sn * x + c * y
-        mem.hw[s, k] *= lim.decay
-        if mem.hw[s, k] < 0.02 or np.hypot(mem.hx[s, k], mem.hy[s, k]) > lim.hit_range:
-            mem.hw[s, k] = 0.0
-    if np.isnan(mem.trail[s, 0]):
+        x = mem.hx[slot, k] - dx
+        y = mem.hy[slot, k]
+        mem.hx[slot, k] = c * x - sn * y
+        mem.hy[slot, k] = sn * x + c * y
+        mem.hw[slot, k] *= lim.decay
+        if mem.hw[slot, k] < 0.02 or np.hypot(mem.hx[slot, k], mem.hy[slot, k]) > lim.hit_range:
+            mem.hw[slot, k] = 0.0
+    if np.isnan(mem.trail[slot, 0]):
         if dx == 0.0:
             return
-        mem.trail[s, 0], mem.trail[s, 1] = 0.0, 0.0
-    x = mem.trail[s, 0] - dx
-    y = mem.trail[s, 1]
-    mem.trail[s, 0], mem.trail[s, 1] = c * x - sn * y, sn * x + c * y
-    dist = np.hypot(mem.trail[s, 0], mem.trail[s, 1])
+        mem.trail[slot, 0], mem.trail[slot, 1] = 0.0, 0.0
+    x = mem.trail[slot, 0] - dx
+    y = mem.trail[slot, 1]
+    mem.trail[slot, 0], mem.trail[slot, 1] = c * x - sn * y, sn * x + c * y
+    dist = np.hypot(mem.trail[slot, 0], mem.trail[slot, 1])
     if dist > lim.trail_length:
-        mem.trail[s, 0] *= lim.trail_length / dist
-        mem.trail[s, 1] *= lim.trail_length / dist
+        mem.trail[slot, 0] *= lim.trail_length / dist
+        mem.trail[slot, 1] *= lim.trail_length / dist
 
 
 @njit(cache=True)
-def _remember_hit(mem, s, x, y):
-    k = mem.hit_next[s]
-    mem.hx[s, k], mem.hy[s, k], mem.hw[s, k] = x, y, 1.0
-    mem.hit_next[s] = (k + 1) % mem.hx.shape[1]
+def _remember_hit(mem, slot, x, y):
+    k = mem.hit_next[slot]
+    mem.hx[slot, k], mem.hy[slot, k], mem.hw[slot, k] = x, y, 1.0
+    mem.hit_next[slot] = (k + 1) % mem.hx.shape[1]
 
 
 @njit(cache=True)
@@ -439,39 +439,39 @@ def on_a_member(x, y, j, lo, hi, idx, rep_leader, leader, q, lim):
 
 
 @njit(cache=True)
-def _update_member(mem, s, rid, stamp, qx, qy, phi, collided, okind, ovalue, lkind, lvalue,
+def _update_member(mem, slot, rid, stamp, qx, qy, phi, collided, okind, ovalue, lkind, lvalue,
                    is_leader, lim):
     """Fold one report into the member's collision / motion / exploration averages."""
     a = lim.score_smoothing
     drove = okind == DRIVE and ovalue != 0.0
-    mem.ema_c[s, rid] += a * ((1.0 if collided else 0.0) - mem.ema_c[s, rid])
+    mem.ema_c[slot, rid] += a * ((1.0 if collided else 0.0) - mem.ema_c[slot, rid])
     if is_leader:
         if drove:
             agree = 0.0 if collided else 1.0
-            mem.ema_m[s, rid] += a * (agree - mem.ema_m[s, rid])
-            mem.ema_e[s, rid] += a * (agree * abs(ovalue) / lim.max_drive - mem.ema_e[s, rid])
-            mem.ema_w[s, rid] += a * (1.0 - mem.ema_w[s, rid])
+            mem.ema_m[slot, rid] += a * (agree - mem.ema_m[slot, rid])
+            mem.ema_e[slot, rid] += a * (agree * abs(ovalue) / lim.max_drive - mem.ema_e[slot, rid])
+            mem.ema_w[slot, rid] += a * (1.0 - mem.ema_w[slot, rid])
         return
-    fresh = mem.prev_stamp[s, rid] == stamp - 1 and not np.isnan(qx)
+    fresh = mem.prev_stamp[slot, rid] == stamp - 1 and not np.isnan(qx)
     if fresh and (drove or lkind != IDLE):
-        px, py = predicted_position(mem.prev_q[s, rid, 0], mem.prev_q[s, rid, 1],
-                                    mem.prev_phi[s, rid], okind, ovalue, lkind, lvalue)
+        px, py = predicted_position(mem.prev_q[slot, rid, 0], mem.prev_q[slot, rid, 1],
+                                    mem.prev_phi[slot, rid], okind, ovalue, lkind, lvalue)
         sigma = np.sqrt(lim.motion_sigma ** 2 + fix_noise_variance(
             np.hypot(qx, qy), lim.uwb_noise, lim.uwb_bearing_noise))
         agree = motion_agreement(px - qx, py - qy, sigma)
-        mem.ema_m[s, rid] += a * (agree - mem.ema_m[s, rid])
+        mem.ema_m[slot, rid] += a * (agree - mem.ema_m[slot, rid])
         outward = 0.0
         if drove:
-            pq = np.hypot(mem.prev_q[s, rid, 0], mem.prev_q[s, rid, 1])
+            pq = np.hypot(mem.prev_q[slot, rid, 0], mem.prev_q[slot, rid, 1])
             if pq > 1e-6:
-                hx, hy = np.cos(-mem.prev_phi[s, rid]), np.sin(-mem.prev_phi[s, rid])
-                radial = (hx * mem.prev_q[s, rid, 0] + hy * mem.prev_q[s, rid, 1]) / pq
+                hx, hy = np.cos(-mem.prev_phi[slot, rid]), np.sin(-mem.prev_phi[slot, rid])
+                radial = (hx * mem.prev_q[slot, rid, 0] + hy * mem.prev_q[slot, rid, 1]) / pq
                 outward = max(ovalue * radial, 0.0) / lim.max_drive
-        mem.ema_e[s, rid] += a * (agree * outward - mem.ema_e[s, rid])
-        mem.ema_w[s, rid] += a * (1.0 - mem.ema_w[s, rid])
+        mem.ema_e[slot, rid] += a * (agree * outward - mem.ema_e[slot, rid])
+        mem.ema_w[slot, rid] += a * (1.0 - mem.ema_w[slot, rid])
     if not np.isnan(qx):
-        mem.prev_q[s, rid, 0], mem.prev_q[s, rid, 1], mem.prev_phi[s, rid] = qx, qy, phi
-        mem.prev_stamp[s, rid] = stamp
+        mem.prev_q[slot, rid, 0], mem.prev_q[slot, rid, 1], mem.prev_phi[slot, rid] = qx, qy, phi
+        mem.prev_stamp[slot, rid] = stamp
 
 
 def swarm_step(swarms: SwarmBatch, reports: MemberReports, mem: SwarmMemory, lim: SwarmLimits,
@@ -522,30 +522,31 @@ def _swarm_kernel(seeds, swarm_ids, leaders, slots, ptr, idx, toward_stamp, towa
     ours."""
     for s in range(leaders.shape[0]):
         out_heading[s], out_leg[s], out_answers[s] = 0.0, 0.0, -1
-        m = slots[s]
+        slot = slots[s]
         lo, hi = ptr[s], ptr[s + 1]
-        if toward_stamp[s] > mem.toward_stamp[m]:
-            _take_course(mem, m, toward_stamp[s], toward_angle[s], lim)
+        if toward_stamp[s] > mem.toward_stamp[slot]:
+            _take_course(mem, slot, toward_stamp[s], toward_angle[s], lim)
         lead = -1
         for k in range(lo, hi):
             if rid[idx[k]] == leaders[s]:
                 lead = idx[k]
         lkind, lvalue = IDLE, 0.0
-        if lead >= 0 and stamp[lead] > mem.leader_stamp[m]:
+        if lead >= 0 and stamp[lead] > mem.leader_stamp[slot]:
             if not (odom_kind[lead] == DRIVE and collided[lead]):  # a blocked drive: no motion
                 lkind, lvalue = odom_kind[lead], odom_value[lead]
-            _move_memory(mem, m, lkind, lvalue, lim)
+            _move_memory(mem, slot, lkind, lvalue, lim)
             if lkind == DRIVE:
-                mem.leg_driven[m] += abs(lvalue)
-            mem.leader_stamp[m] = stamp[lead]
-            mem.yaw_log[m, stamp[lead] % YAW_LOG] = mem.yaw[m]
-            mem.yaw_log_stamp[m, stamp[lead] % YAW_LOG] = stamp[lead]
-            if stamp[lead] > mem.sent_answers[m] and (not ready[lead] or odom_kind[lead] != IDLE):
-                mem.sent_answers[m] = -1  # the leader took the outstanding leg
+                mem.leg_driven[slot] += abs(lvalue)
+            mem.leader_stamp[slot] = stamp[lead]
+            mem.yaw_log[slot, stamp[lead] % YAW_LOG] = mem.yaw[slot]
+            mem.yaw_log_stamp[slot, stamp[lead] % YAW_LOG] = stamp[lead]
+            took = not ready[lead] or odom_kind[lead] != IDLE
+            if stamp[lead] > mem.sent_answers[slot] and took:
+                mem.sent_answers[slot] = -1  # the leader took the outstanding leg
         for k in range(lo, hi):
             j = idx[k]
             r = rid[j]
-            if rep_leader[j] != leaders[s] or stamp[j] <= mem.prev_stamp[m, r] \
+            if rep_leader[j] != leaders[s] or stamp[j] <= mem.prev_stamp[slot, r] \
                     or np.isnan(q[j, 0]):
                 continue
             hx, hy = np.cos(-phi[j]), np.sin(-phi[j])
@@ -553,67 +554,67 @@ def _swarm_kernel(seeds, swarm_ids, leaders, slots, ptr, idx, toward_stamp, towa
                 reach = lim.radius + ir[j]
                 x, y = q[j, 0] + hx * reach, q[j, 1] + hy * reach
                 if not on_a_member(x, y, j, lo, hi, idx, rep_leader, leaders[s], q, lim):
-                    _remember_hit(mem, m, x, y)
+                    _remember_hit(mem, slot, x, y)
             if collided[j]:
                 sign = 1.0 if odom_value[j] >= 0.0 else -1.0
                 reach = sign * (lim.radius + 0.01)
                 x, y = q[j, 0] + hx * reach, q[j, 1] + hy * reach
                 if not on_a_member(x, y, j, lo, hi, idx, rep_leader, leaders[s], q, lim):
-                    _remember_hit(mem, m, x, y)
-            _update_member(mem, m, r, stamp[j], q[j, 0], q[j, 1], phi[j], collided[j],
+                    _remember_hit(mem, slot, x, y)
+            _update_member(mem, slot, r, stamp[j], q[j, 0], q[j, 1], phi[j], collided[j],
                            odom_kind[j], odom_value[j], lkind, lvalue, j == lead, lim)
-        _sector_scores(mem, m, s, lo, hi, idx, rid, rep_leader, leaders[s], q, lead, lim,
+        _sector_scores(mem, slot, s, lo, hi, idx, rid, rep_leader, leaders[s], q, lead, lim,
                        out_sector, out_score, out_sector_scores, out_mean_score)
-        sector_openness(mem.hx[m], mem.hy[m], mem.hw[m], lim, th[s], k_c[s], out_open[s])
+        sector_openness(mem.hx[slot], mem.hy[slot], mem.hw[slot], lim, th[s], k_c[s], out_open[s])
         out_back[s] = np.nan
-        gone = np.hypot(mem.trail[m, 0], mem.trail[m, 1])
-        mem.travelled[m] |= gone >= _TAUT * lim.trail_length
-        if mem.travelled[m] and gone > 0.0:
-            out_back[s] = np.arctan2(mem.trail[m, 1], mem.trail[m, 0])
-        round_trip = mem.answered[m] < 0 or stamp[lead] > mem.answered[m] + 1
+        gone = np.hypot(mem.trail[slot, 0], mem.trail[slot, 1])
+        mem.travelled[slot] |= gone >= _TAUT * lim.trail_length
+        if mem.travelled[slot] and gone > 0.0:
+            out_back[s] = np.arctan2(mem.trail[slot, 1], mem.trail[slot, 0])
+        round_trip = mem.answered[slot] < 0 or stamp[lead] > mem.answered[slot] + 1
         if lead >= 0 and ready[lead] and round_trip:
-            age = stamp[lead] - mem.sent_answers[m]
-            if mem.sent_answers[m] >= 0 and age <= lim.answer_patience:
-                out_heading[s], out_leg[s] = mem.sent_heading[m], lim.leader_leg
-                out_answers[s] = mem.sent_answers[m]
+            age = stamp[lead] - mem.sent_answers[slot]
+            if mem.sent_answers[slot] >= 0 and age <= lim.answer_patience:
+                out_heading[s], out_leg[s] = mem.sent_heading[slot], lim.leader_leg
+                out_answers[s] = mem.sent_answers[slot]
             else:
-                _decide(mem, m, s, seeds, swarm_ids, stamp[lead], lo, hi, idx, rep_leader,
+                _decide(mem, slot, s, seeds, swarm_ids, stamp[lead], lo, hi, idx, rep_leader,
                         leaders[s], q, lim, th[s], k_e[s], k_c[s], out_heading, out_leg,
                         out_answers)
-            mem.answered[m] = stamp[lead]
+            mem.answered[slot] = stamp[lead]
 
 
 @njit(cache=True)
-def _decide(mem, m, s, seeds, swarm_ids, stamp, lo, hi, idx, rep_leader, leader, q, lim, th,
+def _decide(mem, slot, s, seeds, swarm_ids, stamp, lo, hi, idx, rep_leader, leader, q, lim, th,
             k_e, k_c, out_heading, out_leg, out_answers):
     """A new answer to the leader's ready report ``stamp``: the VFH heading, and a leg once
     the swarm has gathered (or held ``max_hold`` times), else hold (leg 0)."""
     u = uniform_at(np.uint64(seeds[s]), np.uint64(swarm_ids[s]), np.uint64(stamp), _VFH,
                    np.uint64(0))
-    moved = mem.leg_driven[m] >= 0.5 * lim.leader_leg
-    stops = 0 if moved else mem.stops_in_row[m] + 1
-    course = mem.course[m] if mem.course_due[m] else 0.0
-    k_e_s = k_e if moved or mem.course_due[m] else lim.k_e_after_stop
+    moved = mem.leg_driven[slot] >= 0.5 * lim.leader_leg
+    stops = 0 if moved else mem.stops_in_row[slot] + 1
+    course = mem.course[slot] if mem.course_due[slot] else 0.0
+    k_e_s = k_e if moved or mem.course_due[slot] else lim.k_e_after_stop
     back = np.nan
-    if not moved and not mem.course_due[m] and stops < lim.stopped_back_lift \
-            and mem.travelled[m] and not np.isnan(mem.trail[m, 0]):
-        back = np.arctan2(mem.trail[m, 1], mem.trail[m, 0])
-    out_heading[s] = vfh_heading(mem.hx[m], mem.hy[m], mem.hw[m], lim, u, th, k_e_s, k_c,
+    if not moved and not mem.course_due[slot] and stops < lim.stopped_back_lift \
+            and mem.travelled[slot] and not np.isnan(mem.trail[slot, 0]):
+        back = np.arctan2(mem.trail[slot, 1], mem.trail[slot, 0])
+    out_heading[s] = vfh_heading(mem.hx[slot], mem.hy[slot], mem.hw[slot], lim, u, th, k_e_s, k_c,
                                  course, back, lim.stopped_back_weight)
     out_answers[s] = stamp
-    if mem.holding[m] >= lim.max_hold or gathered(lo, hi, idx, rep_leader, leader, q, lim):
+    if mem.holding[slot] >= lim.max_hold or gathered(lo, hi, idx, rep_leader, leader, q, lim):
         out_leg[s] = lim.leader_leg
-        mem.stops_in_row[m] = stops
-        mem.sent_answers[m], mem.sent_heading[m] = stamp, out_heading[s]
-        mem.holding[m] = 0
-        mem.leg_driven[m] = 0.0
-        mem.course_due[m] = False
+        mem.stops_in_row[slot] = stops
+        mem.sent_answers[slot], mem.sent_heading[slot] = stamp, out_heading[s]
+        mem.holding[slot] = 0
+        mem.leg_driven[slot] = 0.0
+        mem.course_due[slot] = False
     else:
-        mem.holding[m] += 1
+        mem.holding[slot] += 1
 
 
 @njit(cache=True)
-def _take_course(mem, m, stamp, angle, lim):
+def _take_course(mem, slot, stamp, angle, lim):
     """Take over the plan's direction for this swarm (after a branch): centre the next
     decision's P_e on it, and, for a swarm with no path of its own yet, put the way it came
     behind it.
@@ -623,33 +624,33 @@ def _take_course(mem, m, stamp, angle, lim):
     taken off (:func:`_turned_since`). A direction older than the turning on record is not
     taken: nobody knows any more where it points.
     """
-    mem.toward_stamp[m] = stamp
-    turned = _turned_since(mem, m, stamp)
+    mem.toward_stamp[slot] = stamp
+    turned = _turned_since(mem, slot, stamp)
     if np.isnan(turned):
         return
     angle = angle - turned
-    mem.course[m] = wrap(angle)
-    mem.course_due[m] = True
-    if np.isnan(mem.trail[m, 0]):
-        mem.trail[m, 0] = -lim.trail_length * np.cos(angle)
-        mem.trail[m, 1] = -lim.trail_length * np.sin(angle)
+    mem.course[slot] = wrap(angle)
+    mem.course_due[slot] = True
+    if np.isnan(mem.trail[slot, 0]):
+        mem.trail[slot, 0] = -lim.trail_length * np.cos(angle)
+        mem.trail[slot, 1] = -lim.trail_length * np.sin(angle)
 
 
 @njit(cache=True)
-def _turned_since(mem, m, stamp):
+def _turned_since(mem, slot, stamp):
     """How far the leader has turned since its report ``stamp``, as far as the memory has
     carried it (0 when the memory is at that report or has taken none in since it was
     bound); NaN when that report is older than every one on record."""
-    if mem.leader_stamp[m] <= stamp:
+    if mem.leader_stamp[slot] <= stamp:
         return 0.0
     best = -1
     for k in range(YAW_LOG):
-        logged = mem.yaw_log_stamp[m, k]
+        logged = mem.yaw_log_stamp[slot, k]
         if logged <= stamp and logged > best:
             best = logged
-    if best < 0 or best <= mem.leader_stamp[m] - YAW_LOG:
+    if best < 0 or best <= mem.leader_stamp[slot] - YAW_LOG:
         return np.nan
-    return mem.yaw[m] - mem.yaw_log[m, best % YAW_LOG]
+    return mem.yaw[slot] - mem.yaw_log[slot, best % YAW_LOG]
 
 
 @njit(cache=True)
@@ -669,18 +670,18 @@ def gathered(lo, hi, idx, rep_leader, leader, q, lim):
 
 
 @njit(cache=True)
-def member_measures(mem, m, r):
-    """(c, m, e, evidence) of robot r in slot m: the collision fraction, and the motion
-    agreement and exploration contribution corrected for how much motion was seen (an
-    average of w updates started at 0 is divided by w, the same average of 1s)."""
-    w = mem.ema_w[m, r]
+def member_measures(mem, slot, r):
+    """(c, m, e, evidence) of robot r in memory slot ``slot``: the collision fraction, and
+    the motion agreement and exploration contribution corrected for how much motion was seen
+    (an average of w updates started at 0 is divided by w, the same average of 1s)."""
+    w = mem.ema_w[slot, r]
     if w <= 0.0:
-        return mem.ema_c[m, r], 0.0, 0.0, 0.0
-    return mem.ema_c[m, r], mem.ema_m[m, r] / w, mem.ema_e[m, r] / w, w
+        return mem.ema_c[slot, r], 0.0, 0.0, 0.0
+    return mem.ema_c[slot, r], mem.ema_m[slot, r] / w, mem.ema_e[slot, r] / w, w
 
 
 @njit(cache=True)
-def _sector_scores(mem, m, s, lo, hi, idx, rid, rep_leader, leader, q, lead, lim,
+def _sector_scores(mem, slot, s, lo, hi, idx, rid, rep_leader, leader, q, lead, lim,
                    out_sector, out_score, out_sector_scores, out_mean_score):
     """Per-member s_m and its mean per mobility sector around the leader (eq. 1).
 
@@ -700,7 +701,7 @@ def _sector_scores(mem, m, s, lo, hi, idx, rid, rep_leader, leader, q, lead, lim
     for k in range(lo, hi):
         j = idx[k]
         r = rid[j]
-        c, mo, e, w = member_measures(mem, m, r)
+        c, mo, e, w = member_measures(mem, slot, r)
         score = mobility_score(c, mo, e, lim.alpha, lim.beta, lim.gamma)
         out_score[k] = score
         total += score
