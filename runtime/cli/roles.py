@@ -178,6 +178,9 @@ def add_commands(sub) -> None:
     p = sub.add_parser("telemetry", help="bus telemetry -> Rerun")
     connect_options(p)
     p.add_argument("--out", type=Path, required=True, help="where run.rrd goes (mode save)")
-    p.add_argument("--rerun", default="save", choices=("save", "spawn", "connect", "web"))
-    p.add_argument("--url")
+    p.add_argument("--rerun", choices=("save", "spawn", "connect", "web", "off"),
+                   help="where the frames go (default: the config's [telemetry] rerun, save); "
+                        "off: the bridge joins the run and logs nothing")
+    p.add_argument("--url", help="viewer URL for --rerun connect (default: the config's "
+                                 "[telemetry] url)")
     p.set_defaults(func=_telemetry)

@@ -481,17 +481,23 @@ def warm_up(cfg: RunConfig) -> None:
     FastRunner(cfg, resolve_env(cfg.run.env), [cfg.run.seed], record=False).run(2)
 
 
-def run_distributed(cfg: RunConfig, out_dir: Path, rerun: str = "save",
+def run_distributed(cfg: RunConfig, out_dir: Path, rerun: str | None = None,
                     url: str | None = None, keys: Path | None = None,
                     progress: Progress | None = None) -> dict[str, Any]:
-    """One distributed episode; returns result.json's content. ``keys``: a secure run with
+    """One distributed episode; returns result.json's content. ``rerun`` and ``url``
+    (default: the config's ``[telemetry]``) tell the telemetry process where frames go,
+    checked here first. ``keys``: a secure run with
     the certificates of that directory (``swarmrt keys``); ``progress``: where to show the
     run's progress (None: nowhere).
 
     A Method C config's policy file is read here first, so that a missing or stale policy is
     one clear error before any process starts (each agent process reads it again).
     """
+    from swarmrt.runtime.telemetry.sink import check_sink
+
     if cfg.run.method == "C":
         policy_for(cfg)
-    return Launcher(cfg, Path(out_dir), rerun=rerun or "save", url=url, keys=keys,
+    rerun, url = rerun or cfg.telemetry.rerun, url or cfg.telemetry.url or None
+    check_sink(rerun, url, cfg.telemetry.decimation)  # the telemetry process would refuse it
+    return Launcher(cfg, Path(out_dir), rerun=rerun, url=url, keys=keys,
                     progress=progress).run()

@@ -100,15 +100,18 @@ class Bridge:
                                 sim_time=msg["step"] * self.dt)
 
 
-def run_telemetry(endpoint: str, run_id: str, config: Path, out_dir: Path, mode: str,
+def run_telemetry(endpoint: str, run_id: str, config: Path, out_dir: Path, mode: str | None,
                   url: str | None) -> int:
-    """The telemetry process's main: bridge until the final clock."""
+    """The telemetry process's main: bridge until the final clock. ``mode`` and ``url``
+    default to the run config's ``[telemetry]``; mode ``off`` still joins the run (the sim
+    may wait for this role) and logs nothing."""
     from swarmrt.runtime.bus.node import Node
     from swarmrt.runtime.roles.base import load_run_config
     from swarmrt.runtime.telemetry.sink import open_sink
     from swarmrt.sim.maps import resolve_env
 
     cfg = load_run_config(config)
+    mode, url = mode or cfg.telemetry.rerun, url or cfg.telemetry.url or None
     grid = resolve_env(cfg.run.env)
     node = Node("telemetry", run_id, cfg, body=endpoint)
     try:
