@@ -128,15 +128,14 @@ def test_stop_signal_reaches_the_process(image: dict) -> None:
     )
     cid = _ok(_docker("run", "-d", "--entrypoint", "sh", IMAGE, "-c", script)).strip()
     try:
-        deadline = time.monotonic() + 20
+        deadline = time.monotonic() + 120  # a hang guard: the container is starting
         while "sleep" not in _docker("top", cid).stdout and time.monotonic() < deadline:
             time.sleep(0.2)
         top = _ok(_docker("top", cid))
         assert "tini" in top and "sleep" in top, top
-        t0 = time.monotonic()
-        _ok(_docker("stop", "-t", "10", cid, timeout=60))
-        assert time.monotonic() - t0 < 5, "SIGTERM did not stop the process (killed at timeout)"
+        _ok(_docker("stop", "-t", "30", cid, timeout=120))
         code = _ok(_docker("inspect", "-f", "{{.State.ExitCode}}", cid)).strip()
-        assert code == "143", code  # 128 + SIGTERM, forwarded by tini
+        # 128 + SIGTERM, forwarded by tini; a process killed at the stop timeout is 137
+        assert code == "143", code
     finally:
         _docker("rm", "-f", "-v", cid)
