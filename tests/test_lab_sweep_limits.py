@@ -8,6 +8,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from test_lab_bad_input import _experiment
 
 from swarmrt.runtime import cli
 from swarmrt.runtime.lab import checks, experiment, study
@@ -23,14 +24,6 @@ def _one_line(err: str, command: str) -> str:
     assert len(lines) == 1, err
     assert lines[0].startswith(f"swarmrt {command}: error: "), err
     return lines[0]
-
-
-def _experiment(tmp_path: Path, methods: str = '["A"]', envs: str = '["A"]',
-                episodes: int = 1, steps: int = 20) -> Path:
-    path = tmp_path / "e.toml"
-    path.write_text(f'[experiment]\nmethods = {methods}\nenvs = {envs}\nepisodes = {episodes}\n'
-                    f'steps = {steps}\nout = "{tmp_path / "out"}"\n')
-    return path
 
 
 def _study(tmp_path: Path, grid: str, episodes: int = 1, steps: int = 20,
