@@ -22,8 +22,7 @@ def run_episode(cfg: RunConfig, out_dir: Path, rerun: str | None = None,
     if cfg.run.mode == "distributed":
         from swarmrt.runtime.roles.launcher import run_distributed
 
-        return run_distributed(cfg, out_dir, rerun=rerun or cfg.telemetry.rerun, url=url,
-                               progress=progress)
+        return run_distributed(cfg, out_dir, rerun=rerun, url=url, progress=progress)
     from swarmrt.runtime.episode.local import run_local
 
     return run_local(cfg, out_dir, rerun=rerun, url=url, progress=progress)

@@ -157,8 +157,8 @@ def cmd_up(args: argparse.Namespace) -> int:
 
         keys = run_keys(args.keys, args.out, cfg.run.robots, cfg.system.swarm_agents + 1)
     try:
-        result = run_distributed(cfg, args.out, rerun=args.rerun or cfg.telemetry.rerun,
-                                 url=args.url, keys=keys, progress=progress_of(args, cfg))
+        result = run_distributed(cfg, args.out, rerun=args.rerun, url=args.url, keys=keys,
+                                 progress=progress_of(args, cfg))
     except RunFailed as err:
         print(f"swarmrt up: error: {err}", file=sys.stderr)
         return 1
