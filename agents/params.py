@@ -64,14 +64,15 @@ class SwarmParams:
     leg blocked before half its length. 0 (the default, our stuck-recovery rule): P_e is
     flat, a dead end may be left the way the swarm came. The paper keeps P_e after every leg
     (k_e). Values between ask for the open direction nearest the blocked one (a wall followed,
-    a narrow exit taken); measured in docs/experiments.md, "What we tried"."""
+    a narrow exit taken); measured in docs/what_we_tried.md, "The paper's P_e after a blocked
+    leg"."""
     stopped_back_weight: float = 1.0
     """For the decision after a leg blocked before half its length, P_e's weight on the
     sectors within ``stopped_back_cone`` of the way the swarm came (the trail bearing), while
     fewer than ``stopped_back_lift`` legs in a row were blocked. 1 (the default): no weight,
     P_e stays flat. Below 1: a leader blocked once keeps going on rather than back (a neck's
     funnel), and after repeated blocks may go back (a dead end's way out); measured and not
-    kept: docs/experiments.md, "Not turning back after a stopped leg"."""
+    kept: docs/what_we_tried.md, "Not turning back after a stopped leg"."""
     stopped_back_cone: float = 1.2
     """Half-width (rad) of the back cone ``stopped_back_weight`` applies to."""
     stopped_back_lift: int = 2
@@ -107,7 +108,7 @@ class SwarmParams:
     swarm's core and explore no mobility sector (score none). 0.5 (0.49 m for 20 robots):
     on the scripted T map 17 of 32 first branches happen at the junction and 6 swarms never
     branch, against 14 and 12 with 0.7, still 3 in the corridor (0.4 puts 5 there); B - A
-    rose in Environments A and B on three seed sets (docs/experiments.md, "The core
+    rose in Environments A and B on three seed sets (docs/what_we_tried.md, "The core
     fraction, taken from 0.7 to 0.5")."""
     member_hit_margin: float = 0.05
     """An IR hit or blocked drive within one body radius plus this of a member's reported
@@ -143,7 +144,7 @@ class SystemParams:
     seen moving freely (s_m >= good_score). True (the default): a swarm branches where its
     members found two ways on. False: any open run of sectors that no member scored poorly
     is a direction; measured and not kept, because unknown looks open (a corridor's unseen
-    sides): docs/experiments.md, "What we tried"."""
+    sides): docs/what_we_tried.md, "Branching on open sectors alone"."""
     open_score: float = 0.5
     """A sector whose mean fuzzy membership mu (VFH, Section III-C) is at or above this is
     open: by the swarm's own safety threshold th, more traversable than not."""

@@ -200,8 +200,8 @@ def good_directions(st: SwarmStats, p: SystemParams) -> list[list[int]]:
     other open one good: a run need not hold members who were seen moving there. In a tube
     the followers trail behind the leader and are seldom out in both arms of a junction, so
     this branches more; but a sector is open when no IR hit is remembered there, known or
-    not, and such swarms split in corridors, at their unseen sides (docs/experiments.md,
-    "What we tried").
+    not, and such swarms split in corridors, at their unseen sides (docs/what_we_tried.md,
+    "Branching on open sectors alone").
     """
     if not np.isfinite(st.back):
         return []

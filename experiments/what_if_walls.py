@@ -1,11 +1,12 @@
 """What if the swarm agent knew the walls? A diagnostic, not a method.
 
-Environment C's stalls (docs/experiments.md) could be the leader's perception (a 15 cm forward
-IR, and a memory of the hits its members happen to make) or its decision rule (VFH + fuzzy +
-P_e). This separates the two: every step, before the swarm agents decide, each one's hit memory
-is replaced by the true walls around its leader: one hit per ray, ``--rays`` rays all round,
-at the first occupied point within ``--range`` metres (weight 1, then faded and weighted by
-nearness as any hit; the hits the members report that step are added as usual). Nothing
+Environment C's stalls (docs/experiments.md; what this measured: docs/what_we_tried.md) could be
+the leader's perception (a 15 cm forward IR, and a memory of the hits its members happen to
+make) or its decision rule (VFH + fuzzy + P_e). This separates the two: every step, before
+the swarm agents decide, each one's hit memory is replaced by the true walls around its
+leader: one hit per ray, ``--rays`` rays all round, at the first occupied point within
+``--range`` metres (weight 1, then faded and weighted by nearness as any hit; the hits the
+members report that step are added as usual). Nothing
 else changes; with ``--range 0`` it is the plain run.
 
     python experiments/what_if_walls.py --env C --seeds 4000:4060 --range 1.0 \\

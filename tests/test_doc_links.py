@@ -28,18 +28,44 @@ def links(path: Path) -> list[str]:
     return LINK.findall(text)
 
 
+def heading_anchors(path: Path) -> set[str]:
+    """The anchors GitHub gives a Markdown file's headings: lower case, punctuation dropped,
+    spaces as hyphens, a repeated one suffixed -1, -2, ..."""
+    text = re.sub(r"```.*?```", "", path.read_text(), flags=re.S)
+    anchors: set[str] = set()
+    for heading in re.findall(r"^#{1,6} +(.+?) *#*$", text, flags=re.M):
+        base = re.sub(r"[^\w\- ]", "", heading.lower()).replace(" ", "-")
+        anchor, n = base, 0
+        while anchor in anchors:
+            n += 1
+            anchor = f"{base}-{n}"
+        anchors.add(anchor)
+    return anchors
+
+
 @pytest.mark.parametrize("doc", markdown_files(), ids=lambda p: str(p.relative_to(ROOT)))
 def test_relative_links_resolve_inside_the_repository(doc: Path) -> None:
     broken = []
     for target in links(doc):
-        if re.match(r"[a-z][a-z0-9+.-]*:", target) or target.startswith("#"):
-            continue  # a URL (http:, mailto:, rerun+http:) or an anchor on the same page
-        path = (doc.parent / target.split("#", 1)[0]).resolve()
+        if re.match(r"[a-z][a-z0-9+.-]*:", target):
+            continue  # a URL (http:, mailto:, rerun+http:)
+        file_part, _, anchor = target.partition("#")
+        path = (doc.parent / file_part).resolve() if file_part else doc
         if not path.is_relative_to(ROOT):
             broken.append(f"{target} leaves the repository")
         elif not path.exists():
             broken.append(f"{target} does not exist")
+        elif anchor and path.suffix == ".md" and anchor not in heading_anchors(path):
+            broken.append(f"{target}: no heading of {path.name} has the anchor #{anchor}")
     assert not broken, f"{doc.relative_to(ROOT)}: " + "; ".join(broken)
+
+
+def test_heading_anchors_are_githubs() -> None:
+    doc = ROOT / "docs" / "what_we_tried.md"
+    anchors = heading_anchors(doc)
+    assert "the-papers-p_e-after-a-blocked-leg" in anchors
+    assert "one-parameter-at-a-time-what-moves-b--a-and-what-does-not" in anchors
+    assert "the-core-fraction-taken-from-07-to-05" in anchors
 
 
 def test_the_link_pattern_finds_links() -> None:

@@ -514,7 +514,7 @@ def test_doc_without_a_block_is_a_clear_error(smoke: Path, tmp_path: Path) -> No
 
 
 def test_the_stopped_leg_experiment_runs_the_papers_p_e(tmp_path: Path) -> None:
-    """experiments/stopped_leg.toml (docs/experiments.md, "What we tried") at a test's scale:
+    """experiments/stopped_leg.toml (docs/what_we_tried.md) at a test's scale:
     its runs carry k_e_after_stop = k_e, and the knob changes the episode (the same seed
     without it is paper.toml's run)."""
     config = ROOT / "experiments" / "stopped_leg.toml"
@@ -537,7 +537,7 @@ def test_the_stopped_leg_experiment_runs_the_papers_p_e(tmp_path: Path) -> None:
 
 
 def test_the_stopped_back_experiment_changes_the_episode(tmp_path: Path) -> None:
-    """experiments/stopped_back.toml (docs/experiments.md, "Not turning back after a stopped
+    """experiments/stopped_back.toml (docs/what_we_tried.md, "Not turning back after a stopped
     leg") at a test's scale: its runs carry the back weight, which changes the episodes."""
     config = ROOT / "experiments" / "stopped_back.toml"
     out = tmp_path / "back"
@@ -558,7 +558,7 @@ def test_the_stopped_back_experiment_changes_the_episode(tmp_path: Path) -> None
 
 def test_the_caves_experiment_is_papers_comparison_on_environment_cs_family(tmp_path: Path
                                                                              ) -> None:
-    """experiments/caves.toml (docs/experiments.md, "Environment C among its family of caves")
+    """experiments/caves.toml (docs/what_we_tried.md, "Environment C among its family of caves")
     at a test's scale: paper.toml's design (methods, seeds, length) on Environment C and ten
     other generated caves; Environment C's runs are paper.toml's, each cave is its own map."""
     caves = load_experiment(ROOT / "experiments" / "caves.toml")
@@ -579,7 +579,7 @@ def test_the_caves_experiment_is_papers_comparison_on_environment_cs_family(tmp_
 
 
 def test_the_open_directions_experiment_changes_b_and_not_a(tmp_path: Path) -> None:
-    """experiments/open_directions.toml (docs/experiments.md, "What we tried") at a test's
+    """experiments/open_directions.toml (docs/what_we_tried.md) at a test's
     scale: its runs carry direction_needs_score = false, which changes Method B's episodes
     (it branches on open sectors alone) and leaves Method A's, which never branches, alone."""
     config = ROOT / "experiments" / "open_directions.toml"
