@@ -62,3 +62,44 @@ def test_quick_start_is_exactly_two_commands() -> None:
 @pytest.mark.parametrize("link", re.findall(r"\]\(((?:docs|deploy)/[^)]+)\)", README))
 def test_linked_files_exist(link: str) -> None:
     assert (ROOT / link).exists(), link
+
+
+# -- the README's figures are the generated table's ------------------------------------------
+
+
+def _generated_rows() -> dict[tuple[str, str], list[str]]:
+    """docs/experiments.md's generated results table: (env, method) -> its cells."""
+    note = (ROOT / "docs" / "experiments.md").read_text()
+    block = note[note.index("<!-- BEGIN generated"):note.index("<!-- END generated")]
+    rows = {}
+    for line in block.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) > 3 and cells[2].isdigit():
+            rows[(cells[0], cells[1])] = cells
+    return rows
+
+
+def test_the_readmes_method_c_figures_are_the_generated_tables() -> None:
+    """README.md quotes C − B (means) and its p for each environment; after
+    `swarmrt experiment experiments/paper.toml --doc docs/experiments.md` rewrote the table,
+    this fails until the README says what the table says."""
+    rows, header = _generated_rows(), "C−B: means / medians (points); p R(T), p t50"
+    note = (ROOT / "docs" / "experiments.md").read_text()
+    column = next(line for line in note.splitlines() if header in line).strip("|").split("|")
+    index = [c.strip() for c in column].index(header)
+    means, ps = [], []
+    for env in ("A", "B", "C"):
+        cell = rows[(env, "C")][index]  # e.g. "+3.3 / +2.3; 0.17, 0.26"
+        means.append(cell.split(" / ")[0].lstrip("+"))
+        ps.append(cell.split("; ")[1].split(",")[0])
+    assert f"ahead of Method B by {means[0]}, {means[1]} and {means[2]}" in README
+    assert f"(p {ps[0]}, {ps[1]} and {ps[2]} on the 20 experiment seeds" in README
+
+
+def test_the_readmes_environment_b_medians_are_the_generated_tables() -> None:
+    """The study paragraph compares random walkers with A and B in Environment B by the
+    table's medians."""
+    rows = _generated_rows()
+    median = {m: rows[("B", m)][4].rstrip("%") for m in ("A", "B", "random")}
+    assert (f"20 random walkers ({median['random']} %) already beat the swarm "
+            f"({median['A']} % for A, {median['B']} % for B)") in " ".join(README.split())
