@@ -103,3 +103,15 @@ def test_the_readmes_environment_b_medians_are_the_generated_tables() -> None:
     median = {m: rows[("B", m)][4].rstrip("%") for m in ("A", "B", "random")}
     assert (f"20 random walkers ({median['random']} %) already beat the swarm "
             f"({median['A']} % for A, {median['B']} % for B)") in " ".join(README.split())
+
+
+def test_the_readmes_b_against_a_figures_are_the_generated_tables() -> None:
+    """B − A (means) and its Mann–Whitney p per environment, and A's stalled episodes."""
+    rows = _generated_rows()
+    gains = [rows[(env, "B")][10].split(" / ")[0].lstrip("+") for env in "ABC"]
+    ps = [rows[(env, "B")][11] for env in "ABC"]
+    stalled = [rows[(env, "A")][6].split("/")[0] for env in "ABC"]
+    text = " ".join(README.split())
+    assert f"ahead of A by {gains[0]}, {gains[1]} and {gains[2]} points (means)" in text
+    assert f"(Mann–Whitney p {ps[0]}, {ps[1]} and {ps[2]};" in text
+    assert f"Method A stalls in {stalled[0]}, {stalled[1]} and {stalled[2]} of 20" in text
