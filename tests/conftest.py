@@ -2,8 +2,9 @@
 
 Docker tests skip when Docker is unusable, unless REQUIRE_DOCKER=1 (CI), which turns that
 into a failure. The build starts in the background as soon as the collected tests show that
-one of them needs the image, so that it runs beside the tests before them (a cold build is a
-few minutes of downloads and unpacking, mostly not CPU); the ``image`` fixture waits for it.
+one of them needs the image, and those tests run last, so that it runs beside all the others
+(a cold build is a few minutes of downloads and unpacking, mostly not CPU); the ``image``
+fixture waits for it.
 """
 
 from __future__ import annotations
@@ -124,11 +125,21 @@ def _start_build() -> ImageBuild:
     return _build
 
 
+def _needs_image(item: pytest.Item) -> bool:
+    return "image" in getattr(item, "fixturenames", ())
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """The tests that need the image run last (in their order), so that its build, started
+    when collection finishes, runs beside all the others instead of being waited for."""
+    items[:] = [i for i in items if not _needs_image(i)] + [i for i in items if _needs_image(i)]
+
+
 def pytest_collection_finish(session: pytest.Session) -> None:
     """Start the image build when a collected test needs the ``image`` fixture."""
     if session.config.option.collectonly:
         return
-    needs_image = any("image" in getattr(item, "fixturenames", ()) for item in session.items)
+    needs_image = any(_needs_image(item) for item in session.items)
     if needs_image and _build is None and docker_unusable_reason() is None:
         _start_build()
 
