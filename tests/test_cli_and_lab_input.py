@@ -378,3 +378,26 @@ def test_the_calibration_command_names_its_config(tmp_path, capsys):
     assert report["command"].startswith(f"swarmrt calibrate --config {path.as_posix()} --env A")
     assert cli.main(["calibrate", "--episodes", "1", "--max-steps", "10"]) == 0
     assert "--config" not in json.loads(capsys.readouterr().out)["command"]
+
+
+# -- 8. argument errors are one line, as every other expected failure --------------------------
+
+
+@pytest.mark.parametrize("argv", [
+    ["run", "--method", "D"],
+    ["run", "--mode", "fastt"],
+    ["run", "--rerun", "bogus"],
+    ["run", "--steps", "x"],
+    ["fault", "frob"],
+    ["fault", "loss", "--between", "robot/1"],
+    ["no-such-command"],
+    [],
+])
+def test_an_argument_error_is_one_line_naming_the_argument_and_the_help(argv, capsys):
+    with pytest.raises(SystemExit) as stop:
+        cli.main(argv)
+    assert stop.value.code == 2
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and "usage:" not in err, err
+    prog = " ".join(["swarmrt", *argv[:1]]) if argv and argv[0] in ("run", "fault") else "swarmrt"
+    assert err.startswith(f"{prog}: error: ") and err.rstrip().endswith(f"see `{prog} --help`")

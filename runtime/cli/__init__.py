@@ -32,6 +32,7 @@ import signal
 import sys
 import threading
 from collections.abc import Iterator
+from typing import NoReturn
 
 REDELIVER_AFTER = 0.01
 """Seconds after which an interrupt swallowed in a callback from C is sent again."""
@@ -54,13 +55,23 @@ class _Version(argparse.Action):
         parser.exit(message=f"swarmrt {text}\n")
 
 
+class OneLineErrors(argparse.ArgumentParser):
+    """An argument parser whose errors are one line, as every other expected failure of the
+    command is (argparse prints its whole usage first, 6 to 17 lines for a mistyped choice).
+    Subcommands' parsers are of the same class."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {' '.join(message.split())}; "
+                     f"see `{self.prog} --help`\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every subcommand."""
     # imported here, inside main's handling of Ctrl-C: they bring numpy, the kernels and
     # cryptography, a second or so in which an interrupt would otherwise print a traceback
     from swarmrt.runtime.cli import episodes, faults, keys, roles
 
-    parser = argparse.ArgumentParser(prog="swarmrt", description=__doc__.splitlines()[0])
+    parser = OneLineErrors(prog="swarmrt", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action=_Version)
     sub = parser.add_subparsers(dest="command", required=True)
     episodes.add_commands(sub)
