@@ -155,7 +155,7 @@ RUN_BY: dict[str, str] = {
     "swarmrt study experiments/comm.toml":
         "tests/test_study.py::test_study_with_report_runs_what_is_missing_and_writes_the_report",
     "swarmrt study experiments/comm.toml --estimate": "tests/test_study.py::test_the_cli_reports_and_estimates",
-    "swarmrt report results/comm": "tests/test_study.py::test_the_cli_reports_and_estimates",
+    "swarmrt report results/comm --out docs/study.md": "tests/test_study.py::test_the_cli_reports_and_estimates",
     "swarmrt study --estimate": "tests/test_study.py::test_the_cli_reports_and_estimates",
     "swarmrt study experiments/comm.toml --estimate --workers 2": "tests/test_study.py::test_the_cli_reports_and_estimates",
     "swarmrt study experiments/comm.toml --estimate --episodes 4 --steps 600 --workers 2": "tests/test_study.py::test_the_cli_reports_and_estimates",

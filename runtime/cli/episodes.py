@@ -257,7 +257,7 @@ def cmd_study(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    """``swarmrt report``: docs/study.md and its figures from a study's results."""
+    """``swarmrt report``: a study's report and its figures from its results."""
     from swarmrt.runtime.lab.report import write_report
 
     path = write_report(args.results, args.out)
@@ -350,10 +350,11 @@ def add_commands(sub) -> None:
                         "impaired classes (default 0.1; 1: time every class to the end)")
     p.set_defaults(func=cmd_study)
 
-    p = sub.add_parser("report", help="write docs/study.md and its figures from a study")
+    p = sub.add_parser("report", help="write a study's report and its figures from its results")
     p.add_argument("results", type=Path, help="a study's output dir, e.g. results/comm")
-    p.add_argument("--out", type=Path, default=Path("docs/study.md"),
-                   help="the report (its figures go to a folder of the same stem beside it)")
+    p.add_argument("--out", type=Path,
+                   help="the report, e.g. docs/study.md (default: RESULTS/report.md); its "
+                        "figures go to a folder of the same stem beside it")
     p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("train", help="train Method C's policies (hierarchical A2C)")

@@ -33,8 +33,8 @@ Outputs in OUT: ``study.json`` (the study and every cell's config hash) and
 the result (final rate, steps to 50 %/80 %, branches, merges, collisions, message accounting)
 and, for the unimpaired cells and the scenarios, the timelines (explored cells and swarm
 count per step, the events) and the partition measures of every scenario window
-(:func:`partition_measures`). ``swarmrt report`` turns them into docs/study.md
-(:mod:`swarmrt.runtime.lab.report`).
+(:func:`partition_measures`). ``swarmrt report`` turns them into a report (OUT/report.md, or
+e.g. docs/study.md; :mod:`swarmrt.runtime.lab.report`).
 
 Resuming: a run whose file is whole (:func:`read_study_run`, the rule the report reads by)
 with the same config hash is not run again; one that is not is named on stderr and run again.
@@ -699,8 +699,8 @@ def run_study(config_path: str | Path, out: Path | None = None, workers: int | N
                                 "wall_seconds": round(wall, 1),
                                 "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                                 "load_average": [round(x, 2) for x in load]}) + "\n")
-    print(f"study done in {wall:.0f} s; `swarmrt report {study.out}` writes the report",
-          file=stream)
+    print(f"study done in {wall:.0f} s; `swarmrt report {study.out}` writes the report "
+          f"({study.out / 'report.md'})", file=stream)
     return {"out": str(study.out), "executed": executed, "skipped": done,
             "wall_seconds": round(wall, 2)}
 
