@@ -193,7 +193,20 @@ def write_doc(doc: Path, command: str, exp: Experiment, summary: dict[str, Any])
         ExperimentError: if the note has no (or more than one) generated block.
     """
     text, begin = check_doc(doc)
+    old_block = text[begin.start():text.index(END)]
     figures = _copy_figures(exp, doc)
     block = generated_block(command, exp, summary, figures)
     new = text[:begin.start()] + block + text[text.index(END) + len(END):]
     write_atomic(doc, new)
+    for stale in _stale_figures(old_block, figures, doc):
+        stale.unlink(missing_ok=True)
+
+
+def _stale_figures(old_block: str, figures: list[tuple[str, str]], doc: Path) -> list[Path]:
+    """The figures the block linked before and links no more (a run with no events in a
+    cell draws no events figure for it): copies this module made, ``<note stem>_*.png``
+    beside the note, which would otherwise stay behind looking current."""
+    kept = {name for _, name in figures}
+    linked = re.findall(r"!\[[^\]]*\]\(([^)/]+)\)", old_block)
+    return [doc.parent / name for name in linked
+            if name not in kept and name.startswith(f"{doc.stem}_") and name.endswith(".png")]
