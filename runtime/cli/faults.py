@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +20,15 @@ from swarmrt.runtime.ops.netfault import NET_ACTIONS, NETWORKS
 
 RADIO_ACTIONS = ("loss", "delay", "burst", "partition", "heal", "show")
 _BURST = ("p_good_to_bad", "p_bad_to_good", "loss_in_good", "loss_in_bad")
+_ARGS = {"loss": "loss", "delay": "delay", "jitter": "jitter", "kind": "kind", "keys": "keys",
+         "from": "senders", "to": "receivers", "between": "between",
+         **{f"burst.{name}": name for name in _BURST}}
+"""A radio fault's arguments as the impairment model names them (``fault.args.PATH``) -> the
+attribute of the command line that holds each; its flag is ``--`` and PATH's last part."""
+_ARGS_PATH = re.compile(r"fault\.args(?:\.(?P<path>[a-z_.]+))?(?:\[(?P<index>\d+)\])?"
+                        r"(?:\[\d+\])*: (?P<why>.*)", re.DOTALL)
+_LISTS = (("between", "--between"), ("senders", "--from"), ("receivers", "--to"),
+          ("keys", "--keys"))
 
 
 def radio_args(args: argparse.Namespace) -> dict[str, Any]:
@@ -48,10 +58,56 @@ def radio_args(args: argparse.Namespace) -> dict[str, Any]:
         return out
     out.update({k: v for k, v in selectors.items() if v is not None})
     check = {k: v for k, v in out.items() if k != "duration"}
-    ImpairmentModel(0).apply_fault({"step": 0, "action": action, "args": check})
+    try:
+        ImpairmentModel(0).apply_fault({"step": 0, "action": action, "args": check})
+    except ValueError as err:
+        raise ValueError(flag_message(str(err), args)) from None
     if args.duration is not None and args.duration <= 0:
         raise ValueError(f"--duration {args.duration}: expected steps, an integer > 0")
     return out
+
+
+def flag_message(message: str, args: argparse.Namespace) -> str:
+    """A radio fault's error as the impairment model words it, ``fault.args.loss: expected a
+    probability in [0, 1], got 1.5``, naming the command line's flag instead: ``--loss 1.5:
+    expected a probability in [0, 1]``. Any other message is returned as it is."""
+    match = _ARGS_PATH.fullmatch(message)
+    if match is None:
+        return message
+    path, why = match["path"], match["why"]
+    if path is None:  # the sim's words on a value of the run (robot/9 is no robot of it)
+        return _flag_of_value_named(why, args) or why
+    if path not in _ARGS:
+        return message
+    flag = "--" + path.split(".")[-1].replace("_", "-")
+    if why.startswith("missing"):
+        return f"`fault {args.action}` needs {flag}{why.removeprefix('missing')}"
+    value, index = getattr(args, _ARGS[path]), match["index"]
+    if isinstance(value, list) and index is not None and int(index) < len(value):
+        value = value[int(index)]
+    shown = " ".join(value) if isinstance(value, list) else value
+    return f"{flag} {shown}: {why.removesuffix(f', got {value!r}')}"
+
+
+def _flag_of_value_named(why: str, args: argparse.Namespace) -> str | None:
+    """``why`` after the flag and value it begins with or quotes, if one of this command's."""
+    for name, flag in _LISTS:
+        for value in getattr(args, name) or ():
+            if why.startswith(f"{value} ") or repr(value) in why:
+                return f"{flag} {value}: {why}"
+    return None
+
+
+def check_run_kind(args: argparse.Namespace) -> None:
+    """A container or network fault given ``--run``: those act on a docker-compose project's
+    containers, and what ``--run`` names is a local run's directory (only the launcher of
+    ``swarmrt up`` writes run.json; a compose run has none), a run of processes that these
+    faults cannot reach. A wrong command (exit 2), said before docker is asked anything."""
+    if args.run is not None:
+        raise ValueError(
+            f"`fault {args.action}` acts on docker-compose containers (name the run with "
+            f"--project), and --run {args.run} names a local run (`swarmrt up`): for a local "
+            f"run use a radio fault: {', '.join(RADIO_ACTIONS)}")
 
 
 def check_tls(args: argparse.Namespace) -> None:
@@ -75,6 +131,7 @@ def cmd_fault(args: argparse.Namespace) -> int:
     check_tls(args)
 
     if args.action in NET_ACTIONS:
+        check_run_kind(args)
         netfault.check_request(args.action, container=args.container, robot=args.robot,
                                service=args.service, network_=args.network, loss=args.loss,
                                rate=args.rate, burst=args.burst, latency=args.latency)
@@ -96,7 +153,10 @@ def cmd_fault(args: argparse.Namespace) -> int:
         return 0
     fault_args = radio_args(args)
     address = live.locate(args.run, args.project, args.connect, args.run_id, args.tls)
-    answer = faults.command(address, args.action, fault_args, timeout=args.timeout)
+    try:
+        answer = faults.command(address, args.action, fault_args, timeout=args.timeout)
+    except faults.Refused as err:
+        raise err.reworded(flag_message(err.reason, args)) from None
     if args.json:
         print(json.dumps({"run": address.run_id, **answer}, indent=2))
     else:

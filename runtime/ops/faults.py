@@ -8,7 +8,8 @@ S (with every rule of the run), or refused and why. A new session's first messag
 nowhere while the router is still telling it who subscribes; so the command is sent again
 every :data:`RESEND_EVERY` seconds, under one request id, until the answer comes (the sim
 applies an id once and answers every copy). No answer within the timeout is an error: nothing
-is reported done that the run did not confirm. Network and container faults on a
+is reported done that the run did not confirm (a local run that ended meanwhile, as its
+run.json then says, is named as such). Network and container faults on a
 docker-compose run are :mod:`swarmrt.runtime.ops.netfault`'s.
 """
 
@@ -21,12 +22,24 @@ from typing import Any
 
 from swarmrt.runtime.bus import codec, fields
 from swarmrt.runtime.bus.keys import Keys
-from swarmrt.runtime.ops.live import OpsError, RunAddress, session
+from swarmrt.runtime.ops.live import OpsError, RunAddress, ended, session
 
 ANSWER_TIMEOUT = 10.0
 """Seconds a command waits for the sim's answer."""
 RESEND_EVERY = 0.5
 """Seconds between two copies of an unanswered command."""
+
+
+class Refused(OpsError):
+    """The sim refused a command; ``reason`` is its answer's, in the sim's own words."""
+
+    def __init__(self, where: str, action: str, reason: str) -> None:
+        super().__init__(f"{where} refused `{action}`: {reason}")
+        self.where, self.action, self.reason = where, action, reason
+
+    def reworded(self, reason: str) -> Refused:
+        """The same refusal, its reason put in other words (a command line's, say)."""
+        return Refused(self.where, self.action, reason)
 
 
 def command(address: RunAddress, action: str, args: dict[str, Any], topic: str = "fault",
@@ -54,15 +67,23 @@ def command(address: RunAddress, action: str, args: dict[str, Any], topic: str =
         while not heard.is_set():
             left = deadline - time.monotonic()
             if left <= 0:
-                raise OpsError(f"{address.where} did not answer `{action}` within "
-                               f"{timeout:.0f} s, so it may not have been applied; is the run "
-                               f"still going? (`swarmrt status {address.hint}`)")
+                raise OpsError(_unanswered(address, action, timeout))
             bus.publish(keys.admin(topic), payload)
             heard.wait(min(RESEND_EVERY, left))
     answer = answers[0]
     if not answer["accepted"]:
-        raise OpsError(f"{address.where} refused `{action}`: {answer['reason']}")
+        raise Refused(address.where, action, answer["reason"])
     return {k: v for k, v in answer.items() if k not in ("v", "type")}
+
+
+def _unanswered(address: RunAddress, action: str, timeout: float) -> str:
+    """Why no answer came: the run is over, if its run.json says so now; else unknown."""
+    over = ended(address)
+    if over is not None:
+        return (f"{address.where} {over} before it answered `{action}`; its outputs are "
+                f"in {address.run_dir}")
+    return (f"{address.where} did not answer `{action}` within {timeout:.0f} s, so it may not "
+            f"have been applied; is the run still going? (`swarmrt status {address.hint}`)")
 
 
 def new_rule(answer: dict[str, Any]) -> dict[str, Any] | None:

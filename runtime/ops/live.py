@@ -45,6 +45,8 @@ class RunAddress:
     """The options that name this run again, e.g. ``--run results/latest``."""
     tls: Path | None = None
     """The operator's certificate directory (a secure run), or None."""
+    run_dir: Path | None = None
+    """The run's output directory, when it was found from its run.json (a local run)."""
 
 
 def locate(run_dir: Path | None = None, project: str | None = None,
@@ -78,7 +80,7 @@ def _local(directory: Path, run_id: str | None, tls: Path | None) -> RunAddress:
     info = _run_json(path, directory)
     endpoint, found_id = info["endpoint"], info["run_id"]
     if info.get("ended_at") is not None:
-        ended = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(info["ended_at"]))
+        ended = _local_time(info["ended_at"])
         raise OpsError(f"the run in {directory} ({found_id}) has ended: at {ended}, exit "
                        f"{info.get('exit')}; its results are in {directory}/result.json "
                        f"(start a new run with `swarmrt up --out {directory}`)")
@@ -88,7 +90,29 @@ def _local(directory: Path, run_id: str | None, tls: Path | None) -> RunAddress:
                        f"(pid {pid}) is gone; whatever it left is in {directory}")
     found_tls = Path(info["tls"]) if info.get("tls") else None
     return RunAddress(endpoint, run_id or found_id, f"the run in {directory} ({found_id})",
-                      hint, tls or found_tls)
+                      hint, tls or found_tls, directory)
+
+
+def ended(address: RunAddress) -> str | None:
+    """How the local run at ``address`` is over, as its run.json says now (``ended at T
+    (exit N)``, or its launcher gone), or None: still going, not a local run, or a run.json
+    that cannot be read any more (a new run starting there, say)."""
+    if address.run_dir is None:
+        return None
+    try:
+        info = _run_json(address.run_dir / "run.json", address.run_dir)
+    except OpsError:
+        return None
+    if info.get("ended_at") is not None:
+        return f"ended at {_local_time(info['ended_at'])} (exit {info.get('exit')})"
+    pid = info.get("launcher_pid")
+    if isinstance(pid, int) and not _alive(pid):
+        return f"stopped (its launcher, pid {pid}, is gone)"
+    return None
+
+
+def _local_time(stamp: float) -> str:
+    return time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(stamp))
 
 
 _RUN_JSON_TYPES = {"endpoint": (str,), "run_id": (str,), "tls": (str, type(None)),
