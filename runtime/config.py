@@ -35,6 +35,7 @@ from typing import Any
 from swarmrt.agents.frontier import FrontierParams
 from swarmrt.agents.levy import LevyParams
 from swarmrt.agents.params import IndividualParams, SwarmParams, SystemParams
+from swarmrt.sim.maps import MapError, check_env
 from swarmrt.sim.world import RobotSpec, SensorSpec
 
 BASELINES = ("levy", "frontier")
@@ -271,6 +272,7 @@ def from_dict(data: dict[str, Any], base: RunConfig | None = None) -> RunConfig:
             raise ConfigError(f"unknown section [{name}]; known: {', '.join(_SECTIONS)}")
     cfg = base or RunConfig()
     run = _section("run", cfg.run, data.get("run", {}))
+    _check_env(run.env)
     for name, values in METHOD_PRESETS[run.method].items():
         cfg = replace(cfg, **{name: _section(name, getattr(cfg, name), values)})
     cfg = replace(cfg, run=run)
@@ -293,6 +295,15 @@ def from_dict(data: dict[str, Any], base: RunConfig | None = None) -> RunConfig:
                           "to run")
     _check_radio(cfg)
     return cfg
+
+
+def _check_env(env: str) -> None:
+    """A ``[run] env`` that names no map is a ConfigError (:func:`load` adds the file); a map
+    file is only loaded by the run, which names the file if it is bad."""
+    try:
+        check_env(env)
+    except MapError as err:
+        raise ConfigError(f"[run] env: {err}") from None
 
 
 def _check_radio(cfg: RunConfig) -> None:

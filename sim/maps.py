@@ -45,6 +45,7 @@ __all__ = [
     "GridMap",
     "MapError",
     "builtin_map",
+    "check_env",
     "check_map_size",
     "generate_cave",
     "load_map",
@@ -113,7 +114,8 @@ class GridMap:
     """An occupancy grid with a start region; immutable (its array is read-only).
 
     Attributes:
-        name: Human-readable name ("A", "cave:3", a file's stem).
+        name: Human-readable name ("A", "cave:3"; a file's stem from ``load_map``, the
+            path as given from ``resolve_env``).
         occupied: Bool array (rows, cols); True = obstacle; row 0 is y = 0.
         resolution: Metres per cell.
         start: Centre (x, y) in metres of the spawn region. ``None`` picks the free cell with the
@@ -459,8 +461,38 @@ def names_map_file(spec: str) -> bool:
     return not (text.upper() in BUILTIN_NAMES or text.lower().startswith("cave:"))
 
 
+def check_env(spec: str) -> None:
+    """Refuse a config or command-line value that names no map, without making the map: a
+    ``cave:`` whose seed is no integer, or a word that is no built-in name, has no file
+    extension and is no file. What is wrong with a map file itself is :func:`load_map`'s.
+
+    Raises:
+        MapError: naming the value and what would be valid.
+    """
+    text = str(spec).strip()
+    if text.upper() in BUILTIN_NAMES:
+        return
+    if text.lower().startswith("cave:"):
+        _cave_seed(spec)
+    elif not Path(text).suffix and not Path(text).exists():
+        raise MapError(f"unknown environment {spec!r}: use one of {', '.join(BUILTIN_NAMES)}, "
+                       "cave:SEED, or a map file (.yaml ROS map_server map, .png, .pgm)")
+
+
+def _cave_seed(spec: str) -> int:
+    """The SEED of a ``cave:SEED`` value."""
+    seed = str(spec).strip()[5:].strip()
+    if not (seed.isascii() and seed.isdigit()):  # "²".isdigit() but int("²") fails
+        raise MapError(f"bad environment {spec!r}: expected cave:SEED with SEED an integer >= 0")
+    return int(seed)
+
+
 def resolve_env(spec: str) -> GridMap:
     """The map named by a config or command-line value.
+
+    A map file's map is named by the value as given (its path), not by the file's stem or
+    its YAML's ``name``: ``out/maps/C.png`` is another map than Environment ``C``, and
+    result.json, the progress line and the lab's tables name it as the config does.
 
     Args:
         spec: "A", "B" or "C" (built-ins, case-insensitive); "cave:SEED" (``generate_cave``);
@@ -469,19 +501,13 @@ def resolve_env(spec: str) -> GridMap:
     Raises:
         MapError: for a bad seed or a file that cannot be loaded.
     """
+    check_env(spec)
     text = str(spec).strip()
     if text.upper() in BUILTIN_NAMES:
         return builtin_map(text)
     if text.lower().startswith("cave:"):
-        seed = text[5:].strip()
-        if not (seed.isascii() and seed.isdigit()):  # "²".isdigit() but int("²") fails
-            raise MapError(
-                f"bad environment {spec!r}: expected cave:SEED with SEED an integer >= 0")
-        return generate_cave(int(seed))
-    if not Path(text).suffix and not Path(text).exists():
-        raise MapError(f"unknown environment {spec!r}: use one of {', '.join(BUILTIN_NAMES)}, "
-                       "cave:SEED, or a map file (.yaml ROS map_server map, .png, .pgm)")
-    return load_map(text)
+        return generate_cave(_cave_seed(spec))
+    return replace(load_map(text), name=text)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -434,8 +434,10 @@ def test_write_builtin_pngs(tmp_path: Path) -> None:
 def test_resolve_env(tmp_path: Path) -> None:
     assert resolve_env(" b ") == builtin_map("B")
     assert resolve_env("cave:4") == generate_cave(4)
-    save_ros_map(builtin_map("A"), tmp_path / "a.yaml")
-    assert resolve_env(str(tmp_path / "a.yaml")) == builtin_map("A")
+    a, path = builtin_map("A"), str(tmp_path / "a.yaml")
+    save_ros_map(a, path)
+    # Environment A's map, named by the path given: a map file is never labelled as a built-in
+    assert resolve_env(path) == GridMap(path, a.occupied, a.resolution, a.start)
     with pytest.raises(MapError, match="cave:SEED"):
         resolve_env("cave:x")
 
