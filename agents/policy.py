@@ -266,22 +266,43 @@ def load_policy(path: str | Path, system_features: tuple[str, ...],
 
 _UNREADABLE = (KeyError, ValueError, OSError, zipfile.BadZipFile, zlib.error, EOFError,
                TypeError)
-"""What numpy raises on a damaged .npz: a cut zip, a bad member, a pickle, an .npy."""
+"""What numpy raises on a damaged .npz: a cut zip, a bad member."""
+_ZIP_STARTS = (b"PK\x03\x04", b"PK\x05\x06")
+"""How a zip file (an .npz) begins: what ``np.load`` reads as an archive; anything else it
+tries as an .npy array, then as a pickle."""
+_NPY_START = b"\x93NUMPY"
+_TEXT_BYTES = bytes([*range(32, 127), *b"\t\n\r\f", *range(128, 256)])
+"""The bytes of text: printable ASCII, white space, and those of non-ASCII UTF-8."""
 
 
 def _read_arrays(path: Path) -> dict[str, np.ndarray]:
     """Every array of an .npz, read in full (a damaged member fails here, not later)."""
     try:
-        data = np.load(path, allow_pickle=False)
-        if not isinstance(data, np.lib.npyio.NpzFile):
-            raise TypeError(f"it holds one {type(data).__name__} (.npy), not an archive")
-        with data:
-            return {name: data[name] for name in data.files}
+        with path.open("rb") as f:
+            head = f.read(512)
+        if head.startswith(_ZIP_STARTS):
+            with np.load(path, allow_pickle=False) as data:
+                return {name: data[name] for name in data.files}
     except FileNotFoundError:
         raise
     except _UNREADABLE as err:
         raise PolicyError(f"policy file {path} cannot be read as .npz "
                           f"({type(err).__name__}: {err})") from None
+    kind = _kind_of(head)
+    but = f" but {kind}" if kind else ""
+    raise PolicyError(f"policy file {path} cannot be read: it is not an archive (.npz, a zip "
+                      f"file){but}; `swarmrt train` exports one")
+
+
+def _kind_of(head: bytes) -> str | None:
+    """What a file that is no zip is, from its first bytes (None: some other binary file)."""
+    if not head:
+        return "an empty file"
+    if head.startswith(_NPY_START):
+        return "one .npy array"
+    if not head.translate(None, _TEXT_BYTES):
+        return "a text file"
+    return None
 
 
 def _read_meta(data: dict[str, np.ndarray], path: Path, required: bool) -> dict[str, Any]:
