@@ -15,7 +15,13 @@ from typing import Any
 from swarmrt.runtime.bus.keys import Keys
 from swarmrt.runtime.ops.faults import format_rules
 from swarmrt.runtime.ops.live import OpsError, RunAddress, session
-from swarmrt.runtime.roles.status import STATUS_EVERY, WAITING_SHOWN, StatusWatch
+from swarmrt.runtime.roles.status import (
+    STATUS_EVERY,
+    TELEMETRY,
+    WAITING_SHOWN,
+    StatusWatch,
+    role_counts,
+)
 
 STATUS_TIMEOUT = 4 * STATUS_EVERY + 2.0
 """Seconds to wait for the sim's next status message."""
@@ -41,17 +47,25 @@ def _eta(status: dict[str, Any]) -> str:
     return f", ETA {left / status['rate']:.0f} s"
 
 
+def _telemetry(roles: list[dict[str, Any]]) -> str:
+    """The telemetry bridge beside the role count (:func:`role_counts` leaves it out)."""
+    bridge = [r for r in roles if r["role"] == TELEMETRY]
+    if not bridge:
+        return ""
+    return ", telemetry bridge " + ("alive" if bridge[0]["alive"] else "gone")
+
+
 def format_status(address: RunAddress, status: dict[str, Any]) -> str:
     """The status as a few lines and three tables (swarms, roles, impairment rules)."""
     step, steps = status["step"], status["steps"]
     roles = status["roles"]
-    up = sum(r["alive"] for r in roles)
+    up, total = role_counts(status)
     lines = [
         f"{address.where}: {status['phase']}, Method {status['method']} on {status['env']}",
         f"  step      {step}/{steps} ({step / max(steps, 1):.0%}), {status['rate']:.1f} steps/s,"
         f" {status['elapsed']:.0f} s since step 0{_eta(status)}",
         f"  explored  {status['exploration_rate']:.1%}",
-        f"  roles     {up}/{len(roles)} alive",
+        f"  roles     {up}/{total} alive{_telemetry(roles)}",
         "  lockstep  " + ("exact: every step had every message it waited for"
                           if status["exact"] else
                           f"degraded: {status['degraded_steps']} steps went on without a "

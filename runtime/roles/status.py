@@ -66,14 +66,28 @@ def live_rules(rules: Iterable[dict[str, Any]], step: int) -> list[dict[str, Any
     return [r for r in rules if r.get("to_step") is None or r["to_step"] > step]
 
 
+TELEMETRY = "telemetry"
+"""The telemetry bridge's entry in a status's roles."""
+
+
+def role_counts(status: dict[str, Any]) -> tuple[int, int]:
+    """(alive, all) of a run's roles, as the progress line and ``swarmrt status`` give them:
+    the robots, the swarm agents and the system agent, which every status of the sim lists.
+    The telemetry bridge is not counted: the sim lists it only once its token has been seen
+    (it is not told whether one was started; none is with ``--rerun off``), so counting it
+    made a start-up's "0/26 roles up" and a later "27/27 alive" of the same run disagree."""
+    roles = [r for r in status["roles"] if r["role"] != TELEMETRY]
+    return sum(r["alive"] for r in roles), len(roles)
+
+
 def progress_figures(status: dict[str, Any]) -> dict[str, Any]:
     """The figures beside a run's progress: R, swarms, live faults, and a wait or a degraded
     lockstep when there is one (None hides a figure)."""
     figures: dict[str, Any] = dict.fromkeys(("starting", "R", "swarms", "faults", "waiting",
                                              "lockstep"))
     if status["phase"] == "starting":
-        up = sum(r["alive"] for r in status["roles"])
-        figures["starting"] = f"{up}/{len(status['roles'])} roles up"
+        up, total = role_counts(status)
+        figures["starting"] = f"{up}/{total} roles up"
         return figures
     waiting = status["waiting"]
     if status["waiting_for"] >= WAITING_SHOWN and waiting:
