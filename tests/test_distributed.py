@@ -112,6 +112,15 @@ def _ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+def _mtime(path: Path) -> float:
+    """A file's modification time, 0 for none: a directory, or a file gone since it was
+    listed (the launcher writes its files as a temporary file renamed into place)."""
+    try:
+        return path.stat().st_mtime if path.is_file() else 0.0
+    except FileNotFoundError:
+        return 0.0
+
+
 class Run:
     """One ``swarmrt up`` in a subprocess, watched over its own Zenoh session. ``tty``: its
     stderr is a terminal (a pseudo-terminal copied into the stderr file), as a person's."""
@@ -150,10 +159,7 @@ class Run:
     def last_progress(self) -> float:
         """When (time.monotonic) the run last showed progress: a new step of the sim's clock,
         or a write to one of its logs or outputs (start-up and shutdown write logs)."""
-        newest = max((p.stat().st_mtime for p in self.out.rglob("*") if p.is_file()),
-                     default=0.0)
-        if self.stderr.exists():
-            newest = max(newest, self.stderr.stat().st_mtime)
+        newest = max((_mtime(p) for p in (*self.out.rglob("*"), self.stderr)), default=0.0)
         return max(self.started, self.last_step_at, time.monotonic() - (time.time() - newest))
 
     def stalled(self, patience: float) -> bool:
