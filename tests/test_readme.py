@@ -67,30 +67,24 @@ def test_linked_files_exist(link: str) -> None:
 # -- the README's figures are the generated table's ------------------------------------------
 
 
-def _generated_rows() -> dict[tuple[str, str], list[str]]:
-    """docs/experiments.md's generated results table: (env, method) -> its cells."""
+def _generated_rows() -> dict[tuple[str, str], dict[str, str]]:
+    """docs/experiments.md's generated results table: (env, method) -> {column: cell}."""
     note = (ROOT / "docs" / "experiments.md").read_text()
     block = note[note.index("<!-- BEGIN generated"):note.index("<!-- END generated")]
-    rows = {}
-    for line in block.splitlines():
-        cells = [c.strip() for c in line.strip().strip("|").split("|")]
-        if len(cells) > 3 and cells[2].isdigit():
-            rows[(cells[0], cells[1])] = cells
-    return rows
+    table = block[block.index("| Env | Method | n |"):].split("\n\n")[0].splitlines()
+    header, _rule, *rows = [[c.strip() for c in line.strip("|").split("|")] for line in table]
+    return {(cells[0], cells[1]): dict(zip(header, cells, strict=True)) for cells in rows}
 
 
 def test_the_readmes_method_c_figures_are_the_generated_tables() -> None:
     """README.md quotes C − B (means) and its p for each environment; after
     `swarmrt experiment experiments/paper.toml --doc docs/experiments.md` rewrote the table,
     this fails until the README says what the table says."""
-    rows, header = _generated_rows(), "C−B: means / medians (points); p R(T), p t50"
-    note = (ROOT / "docs" / "experiments.md").read_text()
-    column = next(line for line in note.splitlines() if header in line).strip("|").split("|")
-    index = [c.strip() for c in column].index(header)
+    rows = _generated_rows()
     means, ps = [], []
     for env in ("A", "B", "C"):
-        cell = rows[(env, "C")][index]  # e.g. "+3.3 / +2.3; 0.17, 0.26"
-        means.append(cell.split(" / ")[0].lstrip("+"))
+        cell = rows[(env, "C")]["C−B: means / medians (points); p R(T), p t50"]
+        means.append(cell.split(" / ")[0].lstrip("+"))  # e.g. "+3.3 / +2.3; 0.17, 0.26"
         ps.append(cell.split("; ")[1].split(",")[0])
     assert f"ahead of Method B by {means[0]}, {means[1]} and {means[2]}" in README
     assert f"(p {ps[0]}, {ps[1]} and {ps[2]} on the 20 experiment seeds" in README
@@ -100,7 +94,7 @@ def test_the_readmes_environment_b_medians_are_the_generated_tables() -> None:
     """The study paragraph compares random walkers with A and B in Environment B by the
     table's medians."""
     rows = _generated_rows()
-    median = {m: rows[("B", m)][4].rstrip("%") for m in ("A", "B", "random")}
+    median = {m: rows[("B", m)]["Median"].rstrip("%") for m in ("A", "B", "random")}
     assert (f"20 random walkers ({median['random']} %) already beat the swarm "
             f"({median['A']} % for A, {median['B']} % for B)") in " ".join(README.split())
 
@@ -108,9 +102,10 @@ def test_the_readmes_environment_b_medians_are_the_generated_tables() -> None:
 def test_the_readmes_b_against_a_figures_are_the_generated_tables() -> None:
     """B − A (means) and its Mann–Whitney p per environment, and A's stalled episodes."""
     rows = _generated_rows()
-    gains = [rows[(env, "B")][10].split(" / ")[0].lstrip("+") for env in "ABC"]
-    ps = [rows[(env, "B")][11] for env in "ABC"]
-    stalled = [rows[(env, "A")][6].split("/")[0] for env in "ABC"]
+    gains = [rows[(env, "B")]["−A: means / medians (points)"].split(" / ")[0].lstrip("+")
+             for env in "ABC"]
+    ps = [rows[(env, "B")]["p (MWU vs A)"] for env in "ABC"]
+    stalled = [rows[(env, "A")]["Stalled"].split("/")[0] for env in "ABC"]
     text = " ".join(README.split())
     assert f"ahead of A by {gains[0]}, {gains[1]} and {gains[2]} points (means)" in text
     assert f"(Mann–Whitney p {ps[0]}, {ps[1]} and {ps[2]};" in text
