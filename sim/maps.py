@@ -501,12 +501,12 @@ def resolve_env(spec: str) -> GridMap:
     Raises:
         MapError: for a bad seed or a file that cannot be loaded.
     """
-    check_env(spec)
     text = str(spec).strip()
     if text.upper() in BUILTIN_NAMES:
         return builtin_map(text)
     if text.lower().startswith("cave:"):
         return generate_cave(_cave_seed(spec))
+    check_env(spec)  # a word that names no map is no file to load
     return replace(load_map(text), name=text)
 
 
